@@ -17,6 +17,9 @@ from gateway.ems.strategies import DEFAULT_STRATEGY, ONLINE_STRATEGY_NAMES, stra
 from runtime.config import ConfigError, Origins, build, setting, where
 from vehicle.params import PlantParams, pack_energy_j, pack_tables
 
+WEAR_WEIGHT_MAX_KG_PER_PCT = 1000.0
+ZONE_WEIGHT_MAX = 100.0
+
 
 class EmsConfigError(ConfigError):
     """An EMS setting is outside its allowed range (the message names it)."""
@@ -62,6 +65,14 @@ class EmsConfig:
     ecms_equivalence: float = setting(1.0, lo=0.0, hi=10.0, doc="ECMS equivalence factor (not in the paper)")
     ecms_soc_target_frac: float = setting(0.40, lo=0.0, hi=1.0, unit="fraction", doc="ECMS SoC target")
     ecms_soc_gain: float = setting(20.0, lo=0.0, hi=1000.0, doc="ECMS SoC feedback gain")
+    # Section 6 weights (docs/EMS.md): 0 is exactly the paper's cost; the gateway may change
+    # both during a journey (EMS_Weights frame or zenoh, docs/FAULTS.md).
+    wear_weight_kg_per_pct: float = setting(
+        0.0, lo=0.0, hi=WEAR_WEIGHT_MAX_KG_PER_PCT, unit="kg/%",
+        doc="[paper] 6: battery-wear weight, kg of fuel per % of capacity fade a trial would cause")
+    zone_weight: float = setting(
+        0.0, lo=0.0, hi=ZONE_WEIGHT_MAX, unit="1",
+        doc="[paper] 6: emissions-zone weight; fuel burned now costs (1 + w) times its mass in eq. (10)")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -124,6 +135,8 @@ def build_ems_params(cfg: EmsConfig, plant: PlantParams) -> np.ndarray:
     r["ecms_equivalence"] = cfg.ecms_equivalence
     r["ecms_soc_target"] = cfg.ecms_soc_target_frac
     r["ecms_soc_gain"] = cfg.ecms_soc_gain
+    r["wear_weight_kg_pct"] = cfg.wear_weight_kg_per_pct
+    r["zone_weight"] = cfg.zone_weight
     return rec
 
 

@@ -45,6 +45,7 @@ EMS_PARAMS_DTYPE = np.dtype(
         ("filter_ticks", "i8"),
         ("lf_min_w", "f8"), ("latch_on_soc", "f8"), ("latch_off_soc", "f8"), ("ss_power_w", "f8"),
         ("ecms_equivalence", "f8"), ("ecms_soc_target", "f8"), ("ecms_soc_gain", "f8"),
+        ("wear_weight_kg_pct", "f8"), ("zone_weight", "f8"),  # section 6 weights, 0 = the paper
     ]
 )
 

@@ -290,6 +290,10 @@ def _trial_cost(st, pr, trial: float, voc: float, r_dis: float, r_chg: float, p_
                 eta_c_bar: float) -> float:
     """J_t of eq. (10) for one trial APU power (kg/s); inf where section 3.5.2 excludes it."""
     cost = apu_cost(pr, trial, _trial_rate(pr, trial, st.prev_raw_w))
+    if pr.zone_weight > 0.0:
+        # section 6: inside an emissions zone the fuel burned now weighs (1 + w); the
+        # battery terms price charge by the fuel that made it elsewhere, so they stay.
+        cost *= 1.0 + pr.zone_weight
     p_bat = p_perc - trial  # eq. (11) on the demand fed to the optimiser
     if p_bat >= 0.0:
         eta_d = eta_discharge(voc, r_dis, p_bat)

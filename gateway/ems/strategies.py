@@ -31,7 +31,8 @@ STRATEGY_TABLE: tuple[StrategySpec, ...] = (
     StrategySpec("adaptive", "the paper's adaptive semi-global EMS: 0-20 s trial windows, eqs. (1)-(12), "
                  "3 s filter, section 3.5 protections", STRATEGY_ADAPTIVE,
                  ("inverter_efficiency", "fuel_lhv_j_per_kg", "transient_k_per_w_per_s", "filter_s",
-                  "socl_frac", "socl_gain_per_frac", "cell_voltage_limit_v", "kinetic_recovery_frac")),
+                  "socl_frac", "socl_gain_per_frac", "cell_voltage_limit_v", "kinetic_recovery_frac",
+                  "wear_weight_kg_per_pct", "zone_weight")),
     StrategySpec("load-following", "the paper's baseline: APU follows P_dem within 3-35 kW; 35 kW "
                  "below 35 % SoC until 40 %", STRATEGY_LOAD_FOLLOWING,
                  ("load_following_min_w", "latch_on_soc_frac", "latch_off_soc_frac")),

@@ -11,7 +11,13 @@ from typing import Protocol
 
 import numpy as np
 
-from gateway.ems.config import EmsConfig, build_ems_params, new_ems_state
+from gateway.ems.config import (
+    WEAR_WEIGHT_MAX_KG_PER_PCT,
+    ZONE_WEIGHT_MAX,
+    EmsConfig,
+    build_ems_params,
+    new_ems_state,
+)
 from gateway.ems.equations import (
     MODE_CS,
     PROT_CELL_VOLTAGE,
@@ -109,6 +115,24 @@ class KernelStrategy:
             mean_eta_chg=float(s["out_eta_chg"]),
             mean_chg_specific_cost_kg_j=float(s["out_s_chg"]),
         )
+
+    def set_weights(self, wear_weight_kg_per_pct: float, zone_weight: float) -> None:
+        """Change the section 6 weights between ticks (a journey's zone, a fleet's policy).
+
+        The caller validates the values (the gateway checks the DBC frame's range); a value
+        outside [0, max] or not finite raises ValueError and changes nothing.
+        """
+        for name, value, hi in (("wear_weight_kg_per_pct", wear_weight_kg_per_pct, WEAR_WEIGHT_MAX_KG_PER_PCT),
+                                ("zone_weight", zone_weight, ZONE_WEIGHT_MAX)):
+            if not (0.0 <= value <= hi):
+                raise ValueError(f"ems.{name} = {value!r} outside [0, {hi:g}]")
+        self.params[0]["wear_weight_kg_pct"] = float(wear_weight_kg_per_pct)
+        self.params[0]["zone_weight"] = float(zone_weight)
+
+    def weights(self) -> tuple[float, float]:
+        """The section 6 weights in effect: (kg of fuel per % fade, emissions-zone weight)."""
+        r = self.params[0]
+        return float(r["wear_weight_kg_pct"]), float(r["zone_weight"])
 
     def trials(self) -> tuple[np.ndarray, np.ndarray]:
         """Trial APU powers (W) and their costs (kg/s) of the last tick, windows 0..20 s."""
