@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -152,6 +153,35 @@ def test_queued_publisher_never_blocks_and_counts_drops_when_the_sink_is_stuck()
     assert pub.stats["state"] == "closed"
     pub.publish("gateway/ems", {"step": 1})  # after close: counted, not raised
     assert pub.stats["dropped"] == stats["dropped"] + 1
+
+
+class _SlowPublisher(QueuedPublisher):
+    """A sink that takes 20 ms a record: a slow or congested peer."""
+
+    def __init__(self) -> None:
+        self.sent = 0
+        self.released = False
+        super().__init__(queue_size=1000, retry_s=3600.0)
+
+    def _send(self, stream: str, payload: bytes) -> None:
+        time.sleep(0.02)
+        self.sent += 1
+
+    def _shutdown(self) -> None:
+        self.released = True
+
+
+def test_close_past_its_timeout_drops_the_rest_and_still_releases_the_session():
+    """200 records take >= 4 s to send; close(0.1 s) must not leave the worker (and its zenoh
+    session) running into interpreter exit, where it aborted the gateway after its summary."""
+    pub = _SlowPublisher()
+    for i in range(200):
+        pub.publish("gateway/ems", {"step": i})
+    pub.close(timeout_s=0.1, release_s=60.0)
+    stats = pub.stats
+    assert pub.released and stats["state"] == "closed"
+    assert stats["published"] == pub.sent < 200
+    assert stats["published"] + stats["dropped"] == 200 and stats["queued"] == 0
 
 
 def test_queued_publisher_down_drops_and_counts_without_raising():

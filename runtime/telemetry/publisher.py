@@ -126,6 +126,7 @@ class QueuedPublisher:
         self._state = "starting"
         self._last_error = ""
         self._closed = False
+        self._abandon = False  # set by close() past its timeout: drop the rest, release the session
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -164,13 +165,23 @@ class QueuedPublisher:
             time.sleep(0.002)
         return True
 
-    def close(self, timeout_s: float = 2.0) -> None:
-        """Send what is queued (for at most ``timeout_s``), then release everything. Idempotent."""
+    def close(self, timeout_s: float = 2.0, release_s: float = 10.0) -> None:
+        """Send what is queued (for at most ``timeout_s``), then release everything. Idempotent.
+
+        Past ``timeout_s`` the rest of the queue is dropped (counted) and the worker still gets
+        up to ``release_s`` to finish the record in hand and run ``_shutdown``: a zenoh session
+        left open when the interpreter exits lets a native thread call back into a finalising
+        Python, which aborts the process ("FATAL: exception not rethrown", rc -6) after its
+        summary was printed.
+        """
         if self._closed:
             return
         self._closed = True
         self._queue.put(_STOP)
         self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self._abandon = True
+            self._thread.join(release_s)
 
     def __enter__(self) -> QueuedPublisher:
         return self
@@ -223,7 +234,7 @@ class QueuedPublisher:
             if item is None:
                 continue
             stream, record = item
-            if not up:
+            if not up or self._abandon:
                 self._dropped_down += 1
             else:
                 try:
