@@ -64,6 +64,6 @@ class RrdPublisher(QueuedPublisher):
             self._writer.close()
             self._note_stopped()
 
-    def close(self, timeout_s: float = 30.0) -> None:
-        """Write what is queued and the footer (waits up to ``timeout_s``)."""
-        super().close(timeout_s)
+    def close(self, timeout_s: float = 30.0, release_s: float = 30.0) -> None:
+        """Write what is queued (up to ``timeout_s``; the rest is counted dropped) and the footer."""
+        super().close(timeout_s, release_s)
