@@ -5,6 +5,11 @@
 progress line every ``--progress-s`` seconds (records, how many are flushed to the file,
 who is alive, rejected samples by reason); ``hil record --repair FILE.rrd...`` gives files
 that a killed recorder left their footer, in place (``dashboards.rrd_files.repair``).
+Every option is a setting of the ``[recorder]`` section (dashboards/recorder_settings.py; where
+to connect: ``[telemetry]``): through ``hil``, ``--config FILE``, ``--set recorder.flush_s=2``
+and ``HIL_RECORDER__FLUSH_S`` set them too, in the one precedence (gateway/app/config.py
+resolves them and hands the result in as ``resolve``); ``python -m dashboards.recorder`` takes
+the flags alone.
 Exit codes: 0 done; 2 bad option, an output path that cannot be written (checked before
 zenoh opens), or a file that cannot be repaired; 3 the disk filled up during the run: a
 file was closed early (it is complete and verifies up to that point; the summary says how
@@ -14,17 +19,42 @@ many records were not written).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from dashboards import rrd_files
 from dashboards.disk import DEFAULT_MARGIN_MB
 from dashboards.recorder import Recorder, RecorderStats
+from dashboards.recorder_settings import DEFAULT_KEY, RecorderConfigError, RecorderSettings
+from runtime.config import build
 from runtime.telemetry import validate
-from runtime.telemetry.registry import KEY_ROOT
-from runtime.telemetry.settings import add_zenoh_arguments, settings_from_args
+from runtime.telemetry.settings import TelemetrySectionError, TelemetrySettings, add_zenoh_arguments
+
+Flag = tuple[str, str, Any, str]  # (section, key, value, the flag that set it)
+# config files, --set assignments, flags -> the two sections (gateway/app/config.record_settings)
+Resolve = Callable[[Sequence[str], Sequence[str], Sequence[Flag]], tuple[TelemetrySettings, RecorderSettings]]
+# hil record's options, each one setting: (argparse dest, flag, section, key); None: not given
+RECORD_FLAGS: tuple[tuple[str, str, str, str], ...] = (
+    ("out", "FILE.rrd", "recorder", "output"),
+    ("rig", "--rig", "recorder", "rig"),
+    ("key", "--key", "recorder", "key"),
+    ("rotate_mb", "--rotate-mb", "recorder", "rotate_mb"),
+    ("rotate_s", "--rotate-s", "recorder", "rotate_s"),
+    ("flush_s", "--flush-s", "recorder", "flush_s"),
+    ("disk_reserve_mb", "--disk-reserve-mb", "recorder", "disk_reserve_mb"),
+    ("progress_s", "--progress-s", "recorder", "progress_s"),
+    ("quiet", "--quiet", "recorder", "quiet"),
+    ("compact", "--no-compact", "recorder", "compact"),
+    ("live_port", "--live-port", "recorder", "live_port"),
+    ("zenoh_config", "--zenoh-config", "telemetry", "zenoh_config"),
+    ("zenoh_mode", "--zenoh-mode", "telemetry", "zenoh_mode"),
+    ("connect", "--connect", "telemetry", "connect"),
+    ("listen", "--listen", "telemetry", "listen"),
+)
 
 EXIT_DISK_FULL = 3
 
@@ -64,47 +94,86 @@ def main_record(argv: list[str] | None = None) -> int:
         return 2
 
 
-def record_cli(argv: list[str] | None = None) -> int:
-    """``hil record FILE.rrd [--rig RIG | --key KEYEXPR] [--rotate-mb N] [--rotate-s S] [--live-port P]``
-    or ``hil record --repair FILE.rrd...``. A bad option, output path or zenoh setting raises
-    (ValueError naming it) before anything is recorded; the exit code otherwise."""
+def flags_only(config_files: Sequence[str], sets: Sequence[str],
+               flags: Sequence[Flag]) -> tuple[TelemetrySettings, RecorderSettings]:
+    """The two sections from the flags and the records' defaults (``python -m dashboards.recorder``,
+    which has no ``--config``/``--set``); errors name the flag."""
+    values: dict[str, dict[str, Any]] = {"telemetry": {}, "recorder": {}}
+    origins: dict[str, dict[str, str]] = {"telemetry": {}, "recorder": {}}
+    for section, key, value, flag in flags:
+        values[section][key] = value
+        origins[section][key] = flag
+    return (build(TelemetrySettings, "telemetry", values["telemetry"], origins["telemetry"], TelemetrySectionError),
+            build(RecorderSettings, "recorder", values["recorder"], origins["recorder"], RecorderConfigError))
+
+
+def record_parser(with_config: bool) -> argparse.ArgumentParser:
+    """``hil record``'s options; every default is None (not given: the settings decide)."""
+    d = RecorderSettings()
+    parser = argparse.ArgumentParser(
+        prog="hil record", description="Record hil/** telemetry to .rrd (or: hil record --repair FILE.rrd...,"
+        " which gives files a killed recorder left their footer). Each option is the same as --set "
+        "recorder.<key>=... (zenoh ones: telemetry.<key>); hil config show lists them.")
+    parser.add_argument("out", metavar="FILE.rrd", nargs="?", default=None,
+                        help="output file ({rig} is replaced per rig); default recorder.output")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--rig", default=None, help="record only this rig, into exactly FILE.rrd")
+    which.add_argument("--key", default=None,
+                       help=f"zenoh key expression (default {DEFAULT_KEY}: every rig reachable on the default"
+                       " port of your default rig, telemetry.rig, $HIL_RIG or rig-<user>)")
+    parser.add_argument("--rotate-mb", type=float, default=None, help="start a new part past N MB (0: never)")
+    parser.add_argument("--rotate-s", type=float, default=None, help="start a new part every S s (0: never)")
+    parser.add_argument("--flush-s", type=float, default=None,
+                        help=f"write buffered data to the file every S s (what a kill -9 can lose; default {d.flush_s:g})")
+    parser.add_argument("--live-port", type=int, default=None, metavar="PORT",
+                        help="also serve the recording live on rerun+http://127.0.0.1:PORT/proxy"
+                        " (watch with: hil dashboard rerun+http://127.0.0.1:PORT/proxy)")
+    parser.add_argument("--no-compact", dest="compact", action="store_const", const=False, default=None,
+                        help="do not compact a file when it is closed (rerun rrd optimize)")
+    parser.add_argument("--disk-reserve-mb", type=float, default=None, metavar="MB",
+                        help="free space to leave on the disk beside each flush and the footer; when the"
+                        f" disk has less, the file is closed cleanly and hil record exits {EXIT_DISK_FULL}"
+                        f" (default {DEFAULT_MARGIN_MB:g})")
+    parser.add_argument("--progress-s", type=float, default=None, help=f"progress line every S s (default {d.progress_s:g})")
+    parser.add_argument("--quiet", action="store_const", const=True, default=None, help="no progress lines")
+    if with_config:
+        parser.add_argument("--config", action="append", default=[], metavar="FILE",
+                            help="settings file (TOML; [recorder] and [telemetry] are read here; repeatable, "
+                            "later wins); see hil config default")
+        parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                            help="override one setting, e.g. recorder.flush_s=2 (beats HIL_<SECTION>__<KEY> "
+                            "and --config)")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def record_cli(argv: list[str] | None = None, resolve: Resolve | None = None) -> int:
+    """``hil record [FILE.rrd] [--rig RIG | --key KEYEXPR] [--rotate-mb N] [--rotate-s S] [--live-port P]``
+    or ``hil record --repair FILE.rrd...``. A bad option, setting, output path or zenoh setting
+    raises (ValueError naming it and its source) before anything is recorded; the exit code
+    otherwise. ``resolve`` layers the flags over the other sources (None: flags alone)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--repair" in argv:
         argv.remove("--repair")
         return main_repair(argv)
-    parser = argparse.ArgumentParser(
-        prog="hil record", description="Record hil/** telemetry to .rrd (or: hil record --repair FILE.rrd...,"
-        " which gives files a killed recorder left their footer)")
-    parser.add_argument("out", metavar="FILE.rrd", help="output file ({rig} is replaced per rig)")
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument("--rig", help="record only this rig, into exactly FILE.rrd")
-    which.add_argument("--key", default=f"{KEY_ROOT}/**",
-                       help="zenoh key expression (default hil/**: every rig reachable on the default"
-                       " port of your default rig, $HIL_RIG or rig-<user>)")
-    parser.add_argument("--rotate-mb", type=float, default=None, help="start a new part past N MB")
-    parser.add_argument("--rotate-s", type=float, default=None, help="start a new part every S s")
-    parser.add_argument("--flush-s", type=float, default=10.0,
-                        help="write buffered data to the file every S s (what a kill -9 can lose)")
-    parser.add_argument("--live-port", type=int, default=None, metavar="PORT",
-                        help="also serve the recording live on rerun+http://127.0.0.1:PORT/proxy"
-                        " (watch with: hil dashboard rerun+http://127.0.0.1:PORT/proxy)")
-    parser.add_argument("--no-compact", action="store_true",
-                        help="do not compact a file when it is closed (rerun rrd optimize)")
-    parser.add_argument("--disk-reserve-mb", type=float, default=DEFAULT_MARGIN_MB, metavar="MB",
-                        help="free space to leave on the disk beside each flush and the footer; when the"
-                        f" disk has less, the file is closed cleanly and hil record exits {EXIT_DISK_FULL}"
-                        f" (default {DEFAULT_MARGIN_MB:g})")
-    parser.add_argument("--progress-s", type=float, default=5.0, help="progress line every S s")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    add_zenoh_arguments(parser)
-    args = parser.parse_args(argv)
+    args = record_parser(resolve is not None).parse_args(argv)
+    flags: list[Flag] = []
+    for dest, flag, section, key in RECORD_FLAGS:
+        value = getattr(args, dest, None)
+        if value is not None and value != []:
+            flags.append((section, key, tuple(value) if isinstance(value, list) else value, flag))
+    telemetry, settings = (resolve or flags_only)(getattr(args, "config", []), getattr(args, "set", []), flags)
+    if not settings.output:
+        raise RecorderConfigError("no output file: give FILE.rrd or set recorder.output (hil record -h)")
     # TelemetryConfigError, a bad rig name, an option out of range, an output path that
     # cannot be written: ValueErrors naming it, raised here before zenoh opens
-    recorder = Recorder(args.rig or args.key, args.out, settings_from_args(args), args.rotate_mb,
-                        args.rotate_s, None if args.quiet else _print_progress,
-                        progress_s=args.progress_s, flush_interval_s=args.flush_s,
-                        compact=not args.no_compact, live_port=args.live_port,
-                        disk_reserve_mb=args.disk_reserve_mb)
+    recorder = Recorder(settings.subscription(), settings.output, telemetry.zenoh(), settings.rotate_mb or None,
+                        settings.rotate_s or None, None if settings.quiet else _print_progress,
+                        progress_s=settings.progress_s, flush_interval_s=settings.flush_s,
+                        compact=settings.compact, live_port=settings.live_port or None,
+                        disk_reserve_mb=settings.disk_reserve_mb,
+                        # the default port is telemetry.rig's when it is set, else $HIL_RIG's or rig-<user>'s
+                        environ={**os.environ, "HIL_RIG": telemetry.rig} if telemetry.rig else None)
     stop = threading.Event()
     finished = threading.Event()  # run() returned or raised: nothing left to announce
 

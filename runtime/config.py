@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import MISSING, Field, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -38,11 +38,14 @@ class Spec:
     hi: float | None = None
     choices: tuple[str, ...] | None = None
     doc: str = ""  # what it is, and the source of its default (paper section, datasheet, ASSUMPTION)
+    # a rule ranges cannot say (an endpoint's shape, a rig name): raises ValueError saying why;
+    # run on the whole value, or on each entry of a tuple
+    rule: Callable[[Any], None] | None = None
 
     def describe(self) -> str:
         parts = []
         if self.choices is not None:
-            parts.append("one of " + ", ".join(self.choices))
+            parts.append("one of " + ", ".join(c if c else '""' for c in self.choices))
         elif self.lo is not None or self.hi is not None:
             parts.append(f"[{'' if self.lo is None else _num(self.lo)}, {'' if self.hi is None else _num(self.hi)}]")
         if self.unit:
@@ -55,9 +58,10 @@ def _num(x: float) -> str:
 
 
 def setting(default: Any = MISSING, *, unit: str = "", lo: float | None = None, hi: float | None = None,
-            choices: tuple[str, ...] | None = None, doc: str = "") -> Any:
+            choices: tuple[str, ...] | None = None, doc: str = "",
+            rule: Callable[[Any], None] | None = None) -> Any:
     """A dataclass field with its unit, range and meaning (no default: the value comes from a file)."""
-    meta = {"setting": Spec(unit, lo, hi, choices, doc)}
+    meta = {"setting": Spec(unit, lo, hi, choices, doc, rule)}
     if default is MISSING:
         return field(metadata=meta)
     return field(default=default, metadata=meta)
@@ -82,7 +86,19 @@ def where(origins: Origins, key: str) -> str:
 
 
 def coerce(label: str, annotation: Any, value: Any) -> Any:
-    """``value`` as the field's type (int, float, bool, str or tuple of floats), or ConfigError."""
+    """``value`` as the field's type (int, float, bool, str, tuple of strings or of floats), or
+    ConfigError. A tuple of strings (endpoint lists) may be empty, and one string is taken as a
+    list of one, so ``--set telemetry.connect=tcp/127.0.0.1:7447`` needs no brackets."""
+    kind = annotation if isinstance(annotation, str) else str(annotation)
+    if kind.replace(" ", "").startswith("tuple[str"):
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{label}: expected a list of strings, got {value!r}")
+        bad = [v for v in value if not isinstance(v, str)]
+        if bad:
+            raise ConfigError(f"{label}: every entry must be a string, got {bad[0]!r} in {list(value)!r}")
+        return tuple(value)
     kind = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
     if "tuple" in kind:
         if not isinstance(value, list | tuple) or not value:
@@ -116,11 +132,18 @@ def coerce(label: str, annotation: Any, value: Any) -> Any:
 
 def check(label: str, spec: Spec, value: Any) -> None:
     if spec.choices is not None and value not in spec.choices:
-        raise ConfigError(f"{label} = {value!r}; allowed: {', '.join(spec.choices)}")
+        allowed = ", ".join(c if c else '""' for c in spec.choices)
+        raise ConfigError(f"{label} = {value!r}; allowed: {allowed}")
     if isinstance(value, int | float) and not isinstance(value, bool):
         lo, hi = spec.lo, spec.hi
         if (lo is not None and value < lo) or (hi is not None and value > hi):
             raise ConfigError(f"{label} = {value!r} is outside the allowed range {spec.describe()}")
+    if spec.rule is not None:
+        for entry in value if isinstance(value, tuple) else (value,):
+            try:
+                spec.rule(entry)
+            except ValueError as exc:
+                raise ConfigError(f"{label}: {exc}") from None
 
 
 def build(cls: type[T], section: str, values: Mapping[str, Any], origins: Origins = "defaults",
@@ -194,6 +217,8 @@ def as_dict(record: Any) -> dict[str, Any]:
 # -- sources ---------------------------------------------------------------------------------
 _HEADER = re.compile(r"^\s*\[\s*([A-Za-z0-9_.-]+)\s*\]\s*(#.*)?$")
 _KEY = re.compile(r"^\s*([A-Za-z0-9_-]+)\s*=")
+# an unquoted word, endpoint (tcp/127.0.0.1:7447, tcp/[::1]:7447) or path (./z.json5, /etc/z.json5)
+_BARE = re.compile(r"[A-Za-z_./~][A-Za-z0-9_.:/~\[\]@+-]*")
 
 
 def read_toml(path: str | Path, what: str = "config file") -> tuple[dict[str, Any], dict[str, int]]:
@@ -229,12 +254,14 @@ def read_toml(path: str | Path, what: str = "config file") -> tuple[dict[str, An
 
 
 def parse_value(label: str, text: str) -> Any:
-    """A value written as TOML (``900``, ``0.36``, ``"ecms"``, ``[1, 2]``, ``true``); bare words
-    are taken as strings, so ``--set ems.strategy=ecms`` works."""
+    """A value written as TOML (``900``, ``0.36``, ``"ecms"``, ``[1, 2]``, ``true``); bare words,
+    endpoints and paths are taken as strings, so ``--set ems.strategy=ecms``,
+    ``--set telemetry.connect=tcp/127.0.0.1:7447`` and ``HIL_TELEMETRY__ZENOH_CONFIG=/etc/z.json5``
+    work without quotes."""
     try:
         return tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
-        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", text.strip()):
+        if _BARE.fullmatch(text.strip()):
             return text.strip()
         raise ConfigError(f"{label}: {text!r} is not a TOML value (a number, string, list or true/false)") from None
 

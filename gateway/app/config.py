@@ -2,17 +2,25 @@
 
 Sections: the vehicle's (``vehicle``, ``motors``, ``battery``, ``apu``, ``fuel``, ``charger``:
 vehicle/params.py), ``ems`` (gateway/ems/config.py), ``dp`` (gateway/simulator/dp_model.py),
-``gateway`` (gateway/core.py) and ``mode`` (gateway/mode.py). Each field's unit, range and
-meaning sit on the field itself (``runtime.config.setting``).
+``gateway`` (gateway/core.py), ``mode`` (gateway/mode.py), ``telemetry``
+(runtime/telemetry/settings.py) and ``recorder`` (dashboards/recorder_settings.py). Each
+field's unit, range and meaning sit on the field itself (``runtime.config.setting``).
 
 Precedence, highest first:
 
-1. ``--set section.key=value`` (and ``--strategy X``, the same as ``--set ems.strategy=X``);
+1. ``--set section.key=value`` and the flags that name one setting (:data:`FLAGS`: ``--strategy
+   X`` is ``--set ems.strategy=X``, ``--connect E`` is ``--set telemetry.connect=E``, and
+   ``hil record``'s own flags); a flag and a ``--set`` of the same key that disagree are an error;
 2. environment ``HIL_<SECTION>__<KEY>`` (e.g. ``HIL_EMS__SOCL_FRAC=0.36``);
 3. ``--config FILE.toml`` (repeatable, later files win; partial files override only what
    they write);
 4. shipped defaults: the vehicle file (``--vehicle FILE`` or vehicle/lotus_414e.toml) for the
-   vehicle's sections, the records' defaults for the others.
+   vehicle's sections, the records' defaults for the others. Two defaults are zenoh's and the
+   rig's own variables, below every layer here: an empty ``telemetry.rig`` is ``$HIL_RIG`` or
+   ``rig-<user>``, an empty ``telemetry.zenoh_config`` is ``$ZENOH_CONFIG``.
+
+No setting can switch zenoh multicast scouting on: any ``*multicast*``/``*scouting*`` key is
+rejected by name, and a multicast endpoint fails the endpoint check.
 
 Errors name the source that set the bad value: ``my.toml:12``, ``HIL_EMS__SOCL_FRAC``,
 ``--set vehicle.foo``. ``hil config show`` prints the result; ``hil config default`` a
@@ -27,10 +35,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from dashboards.recorder_settings import RecorderConfigError, RecorderSettings
 from dbc.busmap import BusMap
 from gateway.config import GatewayConfig
 from gateway.ems.config import EmsConfig, make_ems_config
@@ -47,11 +56,24 @@ from runtime.config import (
     spec_of,
 )
 from runtime.config import build as build_record
+from runtime.telemetry.settings import TelemetrySectionError, TelemetrySettings, default_rig
 from vehicle.params import DEFAULT_VEHICLE_TOML, PLANT_SECTIONS, PlantParams, plant_params_from_dict
 
-APP_SECTIONS: dict[str, type] = {"ems": EmsConfig, "dp": DpConfig, "gateway": GatewayConfig, "mode": ModeConfig}
+APP_SECTIONS: dict[str, type] = {"ems": EmsConfig, "dp": DpConfig, "gateway": GatewayConfig, "mode": ModeConfig,
+                                  "telemetry": TelemetrySettings, "recorder": RecorderSettings}
 SECTIONS: dict[str, type] = {**PLANT_SECTIONS, **APP_SECTIONS}
 DEFAULT = "default"
+# Flags that are one setting each: (argparse dest, flag, section, key). None or an empty list:
+# the flag was not given. hil record's flags are its own (dashboards/record_cli.py).
+FLAGS: tuple[tuple[str, str, str, str], ...] = (
+    ("rig", "--rig", "telemetry", "rig"),
+    ("telemetry", "--telemetry", "telemetry", "publish"),
+    ("zenoh_config", "--zenoh-config", "telemetry", "zenoh_config"),
+    ("zenoh_mode", "--zenoh-mode", "telemetry", "zenoh_mode"),
+    ("connect", "--connect", "telemetry", "connect"),
+    ("listen", "--listen", "telemetry", "listen"),
+)
+Flag = tuple[str, str, Any, str]  # (section, key, value, the flag that set it)
 
 
 @dataclass
@@ -71,6 +93,10 @@ class Layers:
                               "in a --config file, not key by key")
         if section not in SECTIONS:
             raise ConfigError(f"{origin}: unknown section [{section}] (sections: {', '.join(SECTIONS)})")
+        if "multicast" in key or "scouting" in key:  # policy: NOTES.md section 4
+            label = origin if origin.endswith(f"{section}.{key}") else f"{origin}: {section}.{key}"
+            raise ConfigError(f"{label}: zenoh multicast scouting is always off on these "
+                              "rigs and no setting can switch it on; reach other hosts with telemetry.connect")
         self.values.setdefault(section, {})[key] = value
         self.origins[f"{section}.{key}"] = origin
 
@@ -90,11 +116,14 @@ class Resolved:
     dp: DpConfig
     gateway: GatewayConfig
     bus_map: BusMap | None = None
+    telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
+    recorder: RecorderSettings = field(default_factory=RecorderSettings)
 
     def rows(self) -> list[tuple[str, Any, str, str]]:
         """(section.key, value, origin, unit and range) for every setting, in section order."""
         records: dict[str, Any] = {name: getattr(self.plant, name) for name in PLANT_SECTIONS}
-        records.update(ems=self.ems, dp=self.dp, gateway=self.gateway, mode=self.gateway.mode)
+        records.update(ems=self.ems, dp=self.dp, gateway=self.gateway, mode=self.gateway.mode,
+                       telemetry=self.telemetry, recorder=self.recorder)
         out = []
         for section, record in records.items():
             for f in setting_fields(type(record)):
@@ -105,7 +134,10 @@ class Resolved:
 
 def layer(*, vehicle: str | Path | None = None, config_files: Sequence[str | Path] = (),
           environ: Mapping[str, str] | None = None, sets: Sequence[str] = (),
-          strategy: str | None = None, bus_map: str | Path | None = None) -> Layers:
+          strategy: str | None = None, bus_map: str | Path | None = None,
+          flags: Sequence[Flag] = ()) -> Layers:
+    """The sources in precedence; ``strategy`` is the ``--strategy`` flag, ``flags`` the others
+    that name one setting each (:func:`flags_of`)."""
     layers = Layers(vehicle_file=Path(vehicle) if vehicle is not None else DEFAULT_VEHICLE_TOML)
     raw, lines = read_toml(layers.vehicle_file, "vehicle file")
     for section, table in raw.items():
@@ -130,13 +162,22 @@ def layer(*, vehicle: str | Path | None = None, config_files: Sequence[str | Pat
         section, key, value = parse_assignment(text)
         layers.put(section, key, value, f"--set {section}.{key}")
     if strategy is not None:
-        given = layers.origins.get("ems.strategy", "")
-        if given.startswith("--set") and layers.values["ems"]["strategy"] != strategy:
-            raise ConfigError(f"--strategy {strategy} and {given}={layers.values['ems']['strategy']} disagree")
-        layers.put("ems", "strategy", strategy, "--strategy")
+        flags = [("ems", "strategy", strategy, "--strategy"), *flags]
+    for section, key, value, flag in flags:
+        given = layers.origins.get(f"{section}.{key}", "")
+        if given.startswith("--set") and not _same(layers.values[section][key], value):
+            shown = " ".join(value) if isinstance(value, list | tuple) else value
+            raise ConfigError(f"{flag} {shown} and {given}={layers.values[section][key]} disagree")
+        layers.put(section, key, value, flag)
     if bus_map is not None:
         layers.bus_map = read_bus_map(bus_map)
     return layers
+
+
+def _same(set_value: Any, flag_value: Any) -> bool:
+    if isinstance(flag_value, tuple):  # --set telemetry.connect=E (one string) is the list [E]
+        set_value = tuple(set_value) if isinstance(set_value, list | tuple) else (set_value,)
+    return bool(set_value == flag_value)
 
 
 def plant_of(layers: Layers) -> PlantParams:
@@ -158,15 +199,54 @@ def gateway_of(layers: Layers) -> GatewayConfig:
                         layers.section_origins("gateway"), mode=mode)
 
 
+def telemetry_of(layers: Layers, environ: Mapping[str, str] | None = None) -> TelemetrySettings:
+    """``[telemetry]``; an empty rig becomes the default one ($HIL_RIG or rig-<user>), and
+    ``hil config show`` says which."""
+    record = build_record(TelemetrySettings, "telemetry", layers.values.get("telemetry", {}),
+                          layers.section_origins("telemetry"), error=TelemetrySectionError)
+    if record.rig:
+        return record
+    env = os.environ if environ is None else environ
+    if "telemetry.rig" not in layers.origins:
+        layers.origins["telemetry.rig"] = "default ($HIL_RIG)" if env.get("HIL_RIG") else "default (rig-<user>)"
+    return replace(record, rig=default_rig(env))
+
+
+def recorder_of(layers: Layers) -> RecorderSettings:
+    return build_record(RecorderSettings, "recorder", layers.values.get("recorder", {}),
+                        layers.section_origins("recorder"), error=RecorderConfigError)
+
+
 def resolve(layers: Layers) -> Resolved:
-    return Resolved(layers, plant_of(layers), ems_of(layers), dp_of(layers), gateway_of(layers), layers.bus_map)
+    return Resolved(layers, plant_of(layers), ems_of(layers), dp_of(layers), gateway_of(layers), layers.bus_map,
+                    telemetry_of(layers), recorder_of(layers))
+
+
+def flags_of(args: Any) -> list[Flag]:
+    """The :data:`FLAGS` given on ``args``'s command line, as (section, key, value, flag)."""
+    out: list[Flag] = []
+    for dest, flag, section, key in FLAGS:
+        value = getattr(args, dest, None)
+        if value is None or (isinstance(value, list) and not value):
+            continue
+        out.append((section, key, tuple(value) if isinstance(value, list) else value, flag))
+    return out
 
 
 def from_args(args: Any, *, strategy: str | None = None) -> Resolved:
-    """The settings a command runs with: ``--vehicle``, ``--config``, environment, ``--set``."""
+    """The settings a command runs with: ``--vehicle``, ``--config``, environment, ``--set``
+    and the flags of :data:`FLAGS`."""
     return resolve(layer(vehicle=getattr(args, "vehicle", None), config_files=getattr(args, "config", None) or (),
                          sets=getattr(args, "set", None) or (), strategy=strategy,
-                         bus_map=getattr(args, "bus_map", None)))
+                         bus_map=getattr(args, "bus_map", None), flags=flags_of(args)))
+
+
+def record_settings(config_files: Sequence[str], sets: Sequence[str], flags: Sequence[Flag],
+                    environ: Mapping[str, str] | None = None) -> tuple[TelemetrySettings, RecorderSettings]:
+    """``hil record``'s two sections from every source (dashboards/record_cli.py calls this
+    through ``hil``; the other sections of a shared file are read but not built)."""
+    layers = layer(config_files=config_files, environ=environ, sets=sets, flags=flags)
+    return telemetry_of(layers, environ), recorder_of(layers)
 
 
 def default_file() -> str:

@@ -33,9 +33,18 @@ def _delegate(target: str, long_running: bool) -> Any:
     return run
 
 
+def record(argv: list[str]) -> int:
+    """``hil record``: dashboards.record_cli with the app's config layering (``--config``, ``--set``,
+    ``HIL_RECORDER__*``/``HIL_TELEMETRY__*`` under its flags)."""
+    from dashboards.record_cli import record_cli
+    from gateway.app.config import record_settings
+
+    return record_cli(argv, record_settings)
+
+
 def register(sub: Any) -> None:
     for name, target, help_text, long_running in (
-        ("record", "dashboards.record_cli:record_cli",
+        ("record", "gateway.app.dashboards_cli:record",
          "record hil/** telemetry from zenoh into a Rerun .rrd (headless)", True),
         ("dashboard", "dashboards.screenshot:dashboard_cli",
          "open a recording in the Rerun viewer with our dashboard, or --screenshot it headless", False),

@@ -63,9 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from plant_emulator.runner import EmulatorRunner
     from runtime.bus import BusPort, settings_from_args
     from runtime.clock import MonotonicClock
-    from runtime.telemetry.registry import check_rig
 
-    check_rig(args.rig)
     if not 0.0 < args.soc_start <= 1.0:
         raise StartupError(f"--soc-start {args.soc_start}: must be in (0, 1]")
     if args.duration_s is not None and not 0 < args.duration_s <= MAX_DURATION_S:
@@ -78,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     profile = resample_speed_mps(load_cycle(args.cycle), ems.dt_s)
     clock = MonotonicClock()
     status = StatusBox("emulator")
-    publisher = make_publisher(args, "emulator", status)
+    publisher = make_publisher(config.telemetry, "emulator", status)
     try:
         core = EmulatorCore(codec, plant, profile, soc_start_frac=args.soc_start, dt_s=ems.dt_s,
                             send_step_frame=True, faults=faults, publisher=publisher,
@@ -89,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         status.source = lambda: {"step": core.step, "sim_time_s": core.sim_time_s, "sync": args.sync}
         max_steps = round(args.duration_s / ems.dt_s) if args.duration_s is not None else None
         with port, stop_on_signals(runner.request_stop):
-            core.publish_config(clock.now_ns(), rig=args.rig, cycle=args.cycle, bus=port.describe(),
+            core.publish_config(clock.now_ns(), rig=config.telemetry.rig, cycle=args.cycle, bus=port.describe(),
                                 sync=args.sync, bus_map=codec.bus_map.source)
             freeze_heap()
             s = runner.run(max_steps)

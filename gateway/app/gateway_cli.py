@@ -21,11 +21,11 @@ class StartupError(ValueError):
     """Configuration or DBC problem found at start-up (one line)."""
 
 
-def make_publisher(args: argparse.Namespace, role: str, status: Any = None) -> Any:
-    """Telemetry publisher for ``role`` ('gateway' or 'emulator') on ``args.rig``."""
+def make_publisher(telemetry: Any, role: str, status: Any = None) -> Any:
+    """Telemetry publisher for ``role`` ('gateway' or 'emulator') by the resolved ``[telemetry]``."""
     from gateway.app.telemetry_wiring import make_publisher as wired
 
-    return wired(args, role, status)
+    return wired(telemetry, role, status)
 
 
 def add_common(p: argparse.ArgumentParser, *, strategy: bool = True) -> None:
@@ -46,10 +46,11 @@ def add_common(p: argparse.ArgumentParser, *, strategy: bool = True) -> None:
 def add_rig(p: argparse.ArgumentParser) -> None:
     from runtime.telemetry.settings import default_rig
 
-    # per user by default, so two people on one host do not see each other (docs/TELEMETRY.md)
-    p.add_argument("--rig", default=default_rig(),
+    # per user by default, so two people on one host do not see each other (docs/TELEMETRY.md);
+    # None: not given, telemetry.rig from the settings (gateway/app/config.py) decides
+    p.add_argument("--rig", default=None,
                    help="rig name, the telemetry key prefix hil/<rig>/; it also picks the default zenoh"
-                   " port (default $HIL_RIG or rig-<user>: %(default)s)")
+                   f" port; the same as --set telemetry.rig=RIG (default $HIL_RIG or rig-<user>: {default_rig()})")
 
 
 def load_common(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -165,18 +166,16 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.service import GatewayService, stop_on_signals, warm_up
     from runtime.bus import BusPort, settings_from_args
     from runtime.clock import MonotonicClock
-    from runtime.telemetry.registry import check_rig
 
-    check_rig(args.rig)
     realtime = realtime_settings(args)
-    codec, config = load_common(args)
+    codec, config = load_common(args)  # telemetry.rig checked here
     plant, ems = config.plant, config.ems
     settings = settings_from_args(args, fd=codec.is_fd)  # FD frames in the bus map: open for CAN FD
     warm_up(make_strategy(ems, plant))  # compile the EMS now, not in the first tick
     rt_note = apply_realtime_settings(realtime)  # before any thread: they inherit the policy
     clock = MonotonicClock()
     status = StatusBox("gateway")
-    publisher = make_publisher(args, "gateway", status)
+    publisher = make_publisher(config.telemetry, "gateway", status)
     try:
         core = GatewayCore(codec, ems, plant, replace(config.gateway, epoch_offset_ns=clock.epoch_offset_ns),
                            publisher)
@@ -185,7 +184,7 @@ def run_gateway(args: argparse.Namespace) -> int:
         status.source = lambda: {"counts": core.counts(), "config": core.resolved_config,
                                  "bus": port.stats(), "service": _service_status(service)}
         with port, stop_on_signals(service.request_stop):
-            core.publish_config(clock.now_ns(), rig=args.rig, bus=port.describe(), sync=args.sync,
+            core.publish_config(clock.now_ns(), rig=config.telemetry.rig, bus=port.describe(), sync=args.sync,
                                 log=args.log, realtime=rt_note, bus_map=codec.bus_map.source)
             freeze_heap()
             summary = service.run(args.max_ticks)
@@ -278,6 +277,7 @@ def run_replay(args: argparse.Namespace) -> int:
 def run_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from gateway.app.config import from_args
     from gateway.app.demo import check_demo_inputs, format_demo
     from gateway.app.demo import run_demo as demo
     from gateway.app.lockstep import RunSpec
@@ -285,18 +285,18 @@ def run_demo(args: argparse.Namespace) -> int:
     from gateway.simulator.progress import make_progress
     from runtime.signals import PROCESS_STOP
     from runtime.telemetry.publisher import NullPublisher
-    from runtime.telemetry.registry import check_rig
     from runtime.telemetry.settings import ZenohSettings, zenoh_config
 
-    check_rig(args.rig)
+    telemetry = from_args(args).telemetry  # --rig, --connect, [telemetry] and HIL_TELEMETRY__*, checked
+    rig, connect = telemetry.rig, telemetry.connect
     if not 0.0 < args.soc_start <= 1.0:
         raise StartupError(f"--soc-start {args.soc_start}: must be in (0, 1]")
     spec = RunSpec(cycle=args.cycle, soc_start_frac=args.soc_start, strategy=args.strategy,
                    faults=tuple(args.fault), vehicle=args.vehicle, config_files=tuple(args.config),
                    sets=tuple(args.set), bus_map=args.bus_map)
     settings = check_demo_inputs(args.duration_s, spec, args.can_log_format)  # before any file is written
-    if args.connect:
-        zenoh_config(ZenohSettings(connect=tuple(args.connect)))  # a bad endpoint fails here
+    if connect:
+        zenoh_config(ZenohSettings(connect=connect))  # an endpoint zenoh refuses fails here
     # a signal so far (latched since main's first instruction) means: open nothing
     if PROCESS_STOP.requested:
         return _demo_stopped_early()
@@ -305,11 +305,11 @@ def run_demo(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OSError(f"{out}: cannot create output directory: {exc.strerror}") from None
-    recording = None if args.no_record else start_demo_recording(out, args.rig, tuple(args.connect))
+    recording = None if args.no_record else start_demo_recording(out, rig, connect)
     if recording is not None:  # before the run, so someone can watch it
-        print(f"hil demo: telemetry hil/{args.rig}/** over zenoh, endpoint {recording.endpoint}"
-              + (f" (also to {', '.join(args.connect)})" if args.connect else "")
-              + f"; watch or record it too: hil record other.rrd --rig {args.rig} --connect {recording.endpoint}",
+        print(f"hil demo: telemetry hil/{rig}/** over zenoh, endpoint {recording.endpoint}"
+              + (f" (also to {', '.join(connect)})" if connect else "")
+              + f"; watch or record it too: hil record other.rrd --rig {rig} --connect {recording.endpoint}",
               file=sys.stderr, flush=True)
     gw_pub = recording.gateway if recording else NullPublisher()
     em_pub = recording.emulator if recording else NullPublisher()

@@ -19,7 +19,10 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from runtime.telemetry.settings import TelemetrySettings
 
 
 class StatusBox:
@@ -50,19 +53,21 @@ class StatusBox:
 def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
     from runtime.telemetry.settings import add_zenoh_arguments
 
-    parser.add_argument("--telemetry", choices=("zenoh", "off"), default="zenoh",
-                        help="publish telemetry over zenoh (default) or not at all")
+    # None: not given, telemetry.publish decides (gateway/app/config.py)
+    parser.add_argument("--telemetry", choices=("zenoh", "off"), default=None,
+                        help="publish telemetry over zenoh (default) or not at all; the same as "
+                        "--set telemetry.publish=...")
     add_zenoh_arguments(parser)
 
 
-def make_publisher(args: argparse.Namespace, role: str, status: StatusBox | None = None) -> Any:
-    """The publisher for ``role`` on ``args.rig``; NullPublisher with ``--telemetry off``."""
+def make_publisher(telemetry: TelemetrySettings, role: str, status: StatusBox | None = None) -> Any:
+    """The publisher for ``role`` by the resolved ``[telemetry]`` section (its flags included);
+    NullPublisher with ``telemetry.publish = "off"`` (``--telemetry off``)."""
     from runtime.telemetry.publisher import NullPublisher, ZenohPublisher
-    from runtime.telemetry.settings import settings_from_args
 
-    if getattr(args, "telemetry", "zenoh") == "off":
+    if telemetry.publish == "off":
         return NullPublisher()
-    return ZenohPublisher(args.rig, settings_from_args(args), process=role, status=status)
+    return ZenohPublisher(telemetry.rig_name(), telemetry.zenoh(), process=role, status=status)
 
 
 def free_loopback_port() -> int:

@@ -15,12 +15,20 @@ one host who keep the defaults never meet (docs/TELEMETRY.md, "Shared hosts"); w
 rig (``hil router``) the port is 7447.
 Multicast scouting is always switched off, whatever the file says: these rigs never scout
 by multicast (shared NOTES.md section 4); reach other machines with ``--connect`` to a router.
+
+:class:`TelemetrySettings` is the ``[telemetry]`` section of the one config system
+(runtime/config.py; layered by gateway/app/config.py): the rig name, whether to publish, and
+the four zenoh settings above, each a field with its meaning and its check. The flags are the
+same as ``--set telemetry.<key>=...``; :meth:`TelemetrySettings.zenoh` gives ZenohSettings.
+No key of it can switch multicast on: an endpoint on a multicast address is rejected, and the
+app rejects any ``telemetry.*multicast*``/``*scouting*`` key by name.
 """
 
 from __future__ import annotations
 
 import argparse
 import getpass
+import ipaddress
 import json
 import os
 import re
@@ -28,6 +36,9 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
+
+from runtime.config import ConfigError, setting, validate
+from runtime.telemetry.registry import check_rig
 
 if TYPE_CHECKING:
     import zenoh
@@ -84,6 +95,62 @@ class ZenohSettings:
         )
 
 
+def check_endpoint(endpoint: str) -> None:
+    """ValueError unless ``endpoint`` looks like PROTOCOL/ADDRESS with a known protocol and no
+    multicast address (multicast never leaves these machines: NOTES.md section 4)."""
+    proto, sep, address = endpoint.partition("/")
+    if not sep or proto not in _PROTOCOLS or not address:
+        raise ValueError(f"endpoint {endpoint!r} must look like tcp/HOST:PORT (protocols: {', '.join(_PROTOCOLS)})")
+    host = address.split("#", 1)[0].split("?", 1)[0].rsplit(":", 1)[0].strip("[]")
+    try:
+        multicast = ipaddress.ip_address(host).is_multicast
+    except ValueError:  # a host name: resolved by zenoh, cannot be a multicast literal here
+        multicast = False
+    if multicast:
+        raise ValueError(f"endpoint {endpoint!r} is a multicast address; multicast is never used on these rigs")
+
+
+def _check_rig_setting(rig: str) -> None:
+    if rig:  # "": $HIL_RIG or rig-<user>, decided at start-up
+        check_rig(rig)
+
+
+@dataclass(frozen=True)
+class TelemetrySettings:
+    """The ``[telemetry]`` section: where a process publishes (``hil gateway``/``emulator``/
+    ``demo``) or records from (``hil record``, which takes its rig filter from ``[recorder]``)."""
+
+    rig: str = setting("", doc="rig name, the key prefix hil/<rig>/; it also picks the default zenoh port; "
+                       "empty: $HIL_RIG or rig-<user> (flag --rig)", rule=_check_rig_setting)
+    publish: str = setting("zenoh", choices=("zenoh", "off"),
+                           doc="publish telemetry over zenoh, or not at all (flag --telemetry)")
+    zenoh_config: str = setting("", doc="zenoh JSON5 config file; empty: $ZENOH_CONFIG if set, else "
+                                "the defaults (flag --zenoh-config); multicast scouting stays off whatever it says")
+    zenoh_mode: str = setting("", choices=("", *ZENOH_MODES),
+                              doc="zenoh mode; empty: the zenoh config file's, else peer (flag --zenoh-mode)")
+    connect: tuple[str, ...] = setting((), doc="endpoints to connect to, e.g. [\"tcp/127.0.0.1:7447\"]; "
+                                       "empty: tcp/127.0.0.1:<rig port> (flag --connect, repeatable)",
+                                       rule=check_endpoint)
+    listen: tuple[str, ...] = setting((), doc="endpoints to listen on; empty: tcp/127.0.0.1:<rig port> and "
+                                      "tcp/127.0.0.1:0 (flag --listen, repeatable)", rule=check_endpoint)
+
+    def __post_init__(self) -> None:
+        validate(self, "telemetry", TelemetrySectionError)
+
+    def zenoh(self) -> ZenohSettings:
+        """The ZenohSettings these ask for (empty values: not given)."""
+        return ZenohSettings(config_file=self.zenoh_config or None, connect=self.connect, listen=self.listen,
+                             mode=self.zenoh_mode or None)
+
+    def rig_name(self, environ: Mapping[str, str] | None = None) -> str:
+        """The rig in force: ``rig``, else :func:`default_rig`."""
+        return self.rig or default_rig(environ)
+
+
+class TelemetrySectionError(ConfigError, TelemetryConfigError):
+    """A ``[telemetry]`` setting out of its range or shape (names its source when it has one)."""
+
+
 def default_rig(environ: Mapping[str, str] | None = None) -> str:
     """``$HIL_RIG`` if set, else ``rig-<user>`` (user from $USER, $LOGNAME or the uid)."""
     env = os.environ if environ is None else environ
@@ -106,11 +173,10 @@ def rig_port(rig: str | None) -> int:
 
 
 def _check_endpoint(endpoint: str, where: str) -> str:
-    proto, sep, address = endpoint.partition("/")
-    if not sep or proto not in _PROTOCOLS or not address:
-        raise TelemetryConfigError(
-            f"{where}: endpoint {endpoint!r} must look like tcp/HOST:PORT (protocols: {', '.join(_PROTOCOLS)})"
-        )
+    try:
+        check_endpoint(endpoint)
+    except ValueError as exc:
+        raise TelemetryConfigError(f"{where}: {exc}") from None
     return endpoint
 
 
