@@ -218,7 +218,8 @@ def as_dict(record: Any) -> dict[str, Any]:
 _HEADER = re.compile(r"^\s*\[\s*([A-Za-z0-9_.-]+)\s*\]\s*(#.*)?$")
 _KEY = re.compile(r"^\s*([A-Za-z0-9_-]+)\s*=")
 # an unquoted word, endpoint (tcp/127.0.0.1:7447, tcp/[::1]:7447) or path (./z.json5, /etc/z.json5)
-_BARE = re.compile(r"[A-Za-z_./~][A-Za-z0-9_.:/~\[\]@+-]*")
+# or key expression (hil/rig1/**) or output pattern (runs/{rig}.rrd)
+_BARE = re.compile(r"[A-Za-z_./~][A-Za-z0-9_.:/~\[\]@+*{}-]*")
 
 
 def read_toml(path: str | Path, what: str = "config file") -> tuple[dict[str, Any], dict[str, int]]:
@@ -246,6 +247,8 @@ def read_toml(path: str | Path, what: str = "config file") -> tuple[dict[str, An
         header = _HEADER.match(line)
         if header:
             section = header.group(1)
+            if "." in section:  # a sub-table [a.b] is key b of [a]: its line is the header's
+                lines.setdefault(section, number)
             continue
         key = _KEY.match(line)
         if key and section:
