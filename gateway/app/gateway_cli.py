@@ -50,7 +50,8 @@ def add_rig(p: argparse.ArgumentParser) -> None:
     # None: not given, telemetry.rig from the settings (gateway/app/config.py) decides
     p.add_argument("--rig", default=None,
                    help="rig name, the telemetry key prefix hil/<rig>/; it also picks the default zenoh"
-                   f" port; the same as --set telemetry.rig=RIG (default $HIL_RIG or rig-<user>: {default_rig()})")
+                   " port; the same as --set telemetry.rig=RIG (default $HIL_RIG or rig-<user>: "
+                   + default_rig().replace("%", "%%") + ")")
 
 
 def load_common(args: argparse.Namespace) -> tuple[Any, Any]:
