@@ -48,6 +48,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
     from gateway.app.gateway_cli import (
         StartupError,
         bus_ports_ids,
@@ -88,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         max_steps = round(args.duration_s / ems.dt_s) if args.duration_s is not None else None
         with port, stop_on_signals(runner.request_stop):
             core.publish_config(clock.now_ns(), rig=config.telemetry.rig, cycle=args.cycle, bus=port.describe(),
+                                telemetry=asdict(config.telemetry),
                                 sync=args.sync, bus_map=codec.bus_map.source)
             freeze_heap()
             s = runner.run(max_steps)

@@ -160,7 +160,7 @@ def _demo_stopped_early(recording: dict[str, Any] | None = None) -> int:
 
 
 def run_gateway(args: argparse.Namespace) -> int:
-    from dataclasses import replace
+    from dataclasses import asdict, replace
 
     from gateway.core import GatewayCore
     from gateway.ems.strategy import make_strategy
@@ -186,6 +186,7 @@ def run_gateway(args: argparse.Namespace) -> int:
                                  "bus": port.stats(), "service": _service_status(service)}
         with port, stop_on_signals(service.request_stop):
             core.publish_config(clock.now_ns(), rig=config.telemetry.rig, bus=port.describe(), sync=args.sync,
+                                telemetry=asdict(config.telemetry),
                                 log=args.log, realtime=rt_note, bus_map=codec.bus_map.source)
             freeze_heap()
             summary = service.run(args.max_ticks)
