@@ -30,7 +30,13 @@ from gateway.app.demo import unique_channel
 from gateway.app.telemetry_wiring import make_publisher
 from runtime.config import ConfigError, coerce
 from runtime.telemetry.publisher import NullPublisher
-from runtime.telemetry.settings import TelemetrySettings, get_value, rig_port, zenoh_config
+from runtime.telemetry.settings import (
+    TelemetrySettings,
+    get_value,
+    resolve_file,
+    rig_port,
+    zenoh_config,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 EP = "tcp/127.0.0.1:7447"
@@ -138,6 +144,13 @@ def test_resolved_telemetry_builds_the_zenoh_config_with_multicast_off(tmp_path:
     assert get_value(config, "connect/endpoints") == ["tcp/127.0.0.1:7006"]
     assert get_value(config, "listen/endpoints") == [f"tcp/127.0.0.1:{rig_port('bench1')}", "tcp/127.0.0.1:0"]
     assert get_value(config, "scouting/multicast/enabled") is False
+
+
+def test_zenoh_config_beats_the_zenoh_variable_only_when_set(tmp_path: Path) -> None:
+    env = {"ZENOH_CONFIG": "from-env.json5"}
+    assert resolve_file(settings().telemetry.zenoh(), env) == "from-env.json5"  # "" : $ZENOH_CONFIG
+    t = settings(environ={"HIL_TELEMETRY__ZENOH_CONFIG": "./rig.json5"}).telemetry
+    assert t.zenoh_config == "./rig.json5" and resolve_file(t.zenoh(), env) == "./rig.json5"
 
 
 def test_publish_off_gives_the_null_publisher() -> None:
