@@ -249,6 +249,8 @@ class EmulatorCore:
             "max_cell_voltage_v": float(s["max_cell_v"]),
             "pack_voltage_v": float(s["pack_voltage_v"]),
             "pack_current_a": float(s["pack_current_a"]),
+            "soh_frac": float(s["soh_frac"]),
+            "cell_temperature_c": float(s["cell_temp_c"]),
             "apu_power_w": float(s["apu_power_w"]),
             "fuel_used_kg": float(s["fuel_used_kg"]),
             "fuel_level_l": self.fuel_level_l,

@@ -60,6 +60,7 @@ def plant_record(i: int) -> dict:
     return {"sim_time_s": i * 0.1, "t_ns": T0_NS + i * 100_000_000 + 5, "step": i,
             "soc_frac": 0.9 - 1.1e-4 * i, "min_cell_voltage_v": 3.2 - 1e-4 * i,
             "max_cell_voltage_v": 3.3, "pack_voltage_v": 380.0, "pack_current_a": -3.0,
+            "soh_frac": 0.85 - 1e-9 * i, "cell_temperature_c": 25.0 + 1e-3 * i,
             "apu_power_w": 20000.0 + i, "fuel_used_kg": 1e-4 * i, "fuel_level_l": 30.0 - 1e-4 * i,
             "speed_mps": 12.5, "traction_power_w": 3e4 * math.sin(i / 40), "distance_m": 1.25 * i}
 

@@ -14,6 +14,13 @@ from typing import Any
 import numpy as np
 
 from runtime.config import ConfigError, build, parse_assignment, read_toml, setting
+from vehicle.ageing import (
+    KELVIN,
+    calendar_fade_after,
+    calendar_stress,
+    cycle_fade_after,
+    cycle_stress,
+)
 from vehicle.apu import ApuLocus, idle_fuel_power_w, optimal_locus
 
 DEFAULT_VEHICLE_TOML = Path(__file__).with_name("lotus_414e.toml")
@@ -118,6 +125,41 @@ class ChargerParams:
 
 
 @dataclass(frozen=True)
+class AgeingParams:
+    """Battery ageing and the lumped cell thermal state (issue 15; vehicle/ageing.py).
+
+    They observe the pack and never feed back into it during a run (resistance and capacity
+    stay the battery section's), so every other result is unchanged by them.
+    """
+
+    # Defaults = the shipped lotus_414e.toml (sources there), so a vehicle file written before
+    # issue 15 (e.g. docker/config/vehicle.toml) still loads without an [ageing] section.
+    ambient_temp_c: float = setting(25.0, lo=-40.0, hi=60.0, unit='°C')
+    cell_mass_kg: float = setting(0.076, lo=0.001, hi=10.0, unit='kg')
+    cell_heat_capacity_j_per_kg_k: float = setting(1100.0, lo=100.0, hi=5000.0, unit='J/(kg·K)')
+    cell_cooling_w_per_k: float = setting(0.1, lo=0.001, hi=100.0, unit='W/K')
+    initial_cell_ah_throughput: float = setting(3000.0, lo=0.0, hi=1.0e6, unit='Ah')
+    history_c_rate: float = setting(1.0, lo=0.0, hi=20.0, unit='1/h')
+    initial_calendar_age_days: float = setting(1095.0, lo=0.0, hi=36500.0, unit='d')
+
+    @property
+    def ambient_k(self) -> float:
+        return self.ambient_temp_c + KELVIN
+
+    @property
+    def initial_cycle_fade_pct(self) -> float:
+        """Cycle fade of the pack's history: its throughput at ``history_c_rate`` and ambient."""
+        stress = cycle_stress(self.history_c_rate, self.ambient_k)
+        return float(cycle_fade_after(0.0, stress, self.initial_cell_ah_throughput))
+
+    @property
+    def initial_calendar_fade_pct(self) -> float:
+        """Calendar fade of the pack's age, stored at ambient and 50 % SoC."""
+        stress = calendar_stress(self.ambient_k, 0.5)
+        return float(calendar_fade_after(0.0, stress, self.initial_calendar_age_days * 86400.0))
+
+
+@dataclass(frozen=True)
 class PlantParams:
     vehicle: VehicleParams
     motors: MotorParams
@@ -125,6 +167,7 @@ class PlantParams:
     apu: ApuParams
     fuel: FuelParams
     charger: ChargerParams
+    ageing: AgeingParams
     source: str = "defaults"
     locus: ApuLocus = field(default=None, compare=False, repr=False)  # type: ignore[assignment]
 
@@ -152,7 +195,9 @@ PLANT_SECTIONS: dict[str, type] = {
     "apu": ApuParams,
     "fuel": FuelParams,
     "charger": ChargerParams,
+    "ageing": AgeingParams,
 }
+OPTIONAL_SECTIONS = ("ageing",)  # every key has a default
 
 
 def load_plant_params(
@@ -183,6 +228,8 @@ def plant_params_from_dict(raw: Mapping[str, Any], source: str,
     built: dict[str, Any] = {}
     for section, cls in PLANT_SECTIONS.items():
         table = raw.get(section)
+        if table is None and section in OPTIONAL_SECTIONS:
+            table = {}
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: missing section [{section}]")
         given = origins or {}

@@ -159,7 +159,30 @@ def summarise(cycle: DriveCycle, plant: PlantParams, ems: EmsConfig, mode: str, 
         "steps_per_s": steps / wall_s if wall_s > 0 else 0.0,
     }
     out["co2_soc_corrected_g_per_km"] = corrected_co2_g_per_km(plant, out) if mode == "cs" else None
+    out.update(ageing_fields(plant, s, distance_km))
     return out
+
+
+def ageing_fields(plant: PlantParams, s: Any, distance_km: float) -> dict[str, Any]:
+    """Battery wear of the run (docs/PLANT.md): per-cell throughput, its charging C-rate, the
+    capacity fade the run caused (cycle + calendar, from the pack's history) and per 1000 km."""
+    ah = float(s["cell_ah"])
+    ah_chg = float(s["cell_ah_charge"])
+    cycle = float(s["cycle_fade_pct"]) - plant.ageing.initial_cycle_fade_pct
+    fade = cycle + float(s["calendar_fade_pct"]) - plant.ageing.initial_calendar_fade_pct
+    per_km = 1000.0 / distance_km if distance_km > 0 else 0.0
+    return {
+        "cell_ah_throughput": ah,
+        "cell_ah_per_100_km": ah * per_km / 10.0,
+        "mean_charge_c_rate": float(s["cell_c_rate_ah_charge"]) / ah_chg if ah_chg > 0 else 0.0,
+        "capacity_fade_pct": fade,
+        "cycle_fade_pct": cycle,
+        "capacity_fade_pct_per_1000_km": fade * per_km,
+        "cycle_fade_pct_per_1000_km": cycle * per_km,
+        "cell_temperature_max_c": float(s["cell_temp_max_c"]),
+        "soh_start_frac": 1.0 - (plant.ageing.initial_cycle_fade_pct + plant.ageing.initial_calendar_fade_pct) / 100.0,
+        "soh_end_frac": float(s["soh_frac"]),
+    }
 
 
 def energy_balance(s: Any, e_bat_from_soc_j: float | None = None) -> dict[str, float]:

@@ -33,6 +33,10 @@ PLANT_PARAMS_DTYPE = np.dtype(
         ("apu_crank_w", "f8"), ("apu_start_fuel_kg", "f8"),
         ("apu_eff", "f8", (_N_APU,)),
         ("q_f_j_kg", "f8"), ("tank_kg", "f8"), ("charger_max_w", "f8"),
+        # ageing and thermal state (issue 15): observe only, never fed back into the pack
+        ("n_cells", "f8"), ("n_parallel", "f8"), ("cell_capacity_ah", "f8"), ("ambient_k", "f8"),
+        ("cell_heat_cap_j_k", "f8"), ("cell_cooling_w_k", "f8"),
+        ("cycle_fade0_pct", "f8"), ("calendar_fade0_pct", "f8"),
     ]
 )
 
@@ -55,6 +59,11 @@ PLANT_STATE_DTYPE = np.dtype(
         ("e_apu_curtailed_j", "f8"), ("e_crank_j", "f8"),
         # statistics
         ("soc_min", "f8"), ("soc_max", "f8"), ("min_cell_v_seen", "f8"), ("low_voltage_steps", "i8"),
+        # ageing and thermal state (issue 15, ageing_thermal.py): cell temperature, this run's
+        # cell throughput (and its charging part, with its Ah-weighted C-rate), fade in %
+        ("cell_temp_c", "f8"), ("cell_temp_max_c", "f8"), ("cell_ah", "f8"),
+        ("cell_ah_charge", "f8"), ("cell_c_rate_ah_charge", "f8"),
+        ("cycle_fade_pct", "f8"), ("calendar_fade_pct", "f8"), ("soh_frac", "f8"),
     ]
 )
 
@@ -107,4 +116,13 @@ def make_plant_params(p: PlantParams) -> np.ndarray:
     r["q_f_j_kg"] = p.fuel.lower_heating_value_j_per_kg
     r["tank_kg"] = p.fuel.tank_mass_kg
     r["charger_max_w"] = p.charger.max_power_w
+    g = p.ageing
+    r["n_cells"] = b.cells_series * b.cells_parallel
+    r["n_parallel"] = b.cells_parallel
+    r["cell_capacity_ah"] = b.cell_capacity_ah
+    r["ambient_k"] = g.ambient_k
+    r["cell_heat_cap_j_k"] = g.cell_mass_kg * g.cell_heat_capacity_j_per_kg_k
+    r["cell_cooling_w_k"] = g.cell_cooling_w_per_k
+    r["cycle_fade0_pct"] = g.initial_cycle_fade_pct
+    r["calendar_fade0_pct"] = g.initial_calendar_fade_pct
     return rec

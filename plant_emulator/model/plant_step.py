@@ -18,6 +18,8 @@ import math
 
 from numba import njit
 
+from plant_emulator.model.ageing_thermal import ageing_init, ageing_step
+
 # Re-exported: the emulator, the simulator and the DP import the records from here.
 from plant_emulator.model.plant_records import PLANT_PARAMS_DTYPE as PLANT_PARAMS_DTYPE
 from plant_emulator.model.plant_records import PLANT_STATE_DTYPE as PLANT_STATE_DTYPE
@@ -89,6 +91,7 @@ def plant_init(st_arr, pr_arr, soc_frac: float, speed_mps: float) -> None:
     st.soc_max = soc_frac
     st.min_cell_v_seen = st.min_cell_v
     st.low_voltage_steps = 0
+    ageing_init(st, pr)
 
 
 @njit(cache=True)
@@ -288,6 +291,11 @@ def plant_step(st_arr, pr_arr, apu_demand_w: float, speed_next_mps: float,
     e_chem = ocv * i_bat * dt_s
     st.e_bat_chem_j += e_chem
     st.e_bat_loss_j += (st.v_rc_v + r0 * i_bat) * i_bat * dt_s
+    # ageing and cell temperature observe the step (issue 15): heat = R0 I^2 + V_rc^2 / R1
+    heat_w = r0 * i_bat * i_bat
+    if pr.r1_pack_ohm > 0.0:
+        heat_w += st.v_rc_v * st.v_rc_v / pr.r1_pack_ohm
+    ageing_step(st, pr, i_bat, heat_w, soc, dt_s)
     decay = math.exp(-dt_s / pr.tau_rc_s)
     st.v_rc_v = st.v_rc_v * decay + pr.r1_pack_ohm * i_bat * (1.0 - decay)
     st.soc_frac = soc - i_bat * dt_s / pr.capacity_as

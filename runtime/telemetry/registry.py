@@ -149,6 +149,8 @@ EMULATOR_PLANT = Stream(
         _f("max_cell_voltage_v", "float", "V", f"{_P}/cell", "max cell voltage"),
         _f("pack_voltage_v", "float", "V", f"{_P}/battery", "pack voltage (truth)"),
         _f("pack_current_a", "float", "A", f"{_P}/battery", "pack current (truth)"),
+        _f("soh_frac", "float", "1", f"{_P}/battery", "state of health (capacity fade model)"),
+        _f("cell_temperature_c", "float", "°C", f"{_P}/cell", "cell temperature (lumped model)"),
         _f("apu_power_w", "float", "W", f"{_P}/power", "APU power (actual)"),
         _f("traction_power_w", "float", "W", f"{_P}/power", "traction power"),
         _f("fuel_used_kg", "float", "kg", f"{_P}/fuel", "fuel used"),
