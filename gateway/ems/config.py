@@ -14,6 +14,7 @@ import numpy as np
 
 from gateway.ems.equations import APU_POINTS, EMS_PARAMS_DTYPE, EMS_STATE_DTYPE, FILTER_MAX
 from gateway.ems.strategies import DEFAULT_STRATEGY, ONLINE_STRATEGY_NAMES, strategy_spec
+from gateway.ems.wear import pack_wear_params
 from runtime.config import ConfigError, Origins, build, setting, where
 from vehicle.params import PlantParams, pack_energy_j, pack_tables
 
@@ -137,6 +138,7 @@ def build_ems_params(cfg: EmsConfig, plant: PlantParams) -> np.ndarray:
     r["ecms_soc_gain"] = cfg.ecms_soc_gain
     r["wear_weight_kg_pct"] = cfg.wear_weight_kg_per_pct
     r["zone_weight"] = cfg.zone_weight
+    pack_wear_params(r, plant)
     return rec
 
 

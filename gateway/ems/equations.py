@@ -46,6 +46,10 @@ EMS_PARAMS_DTYPE = np.dtype(
         ("lf_min_w", "f8"), ("latch_on_soc", "f8"), ("latch_off_soc", "f8"), ("ss_power_w", "f8"),
         ("ecms_equivalence", "f8"), ("ecms_soc_target", "f8"), ("ecms_soc_gain", "f8"),
         ("wear_weight_kg_pct", "f8"), ("zone_weight", "f8"),  # section 6 weights, 0 = the paper
+        # the EMS's fade estimate (gateway/ems/wear.py): cells in parallel, cell Ah, the
+        # nominal cell temperature and the pack's cycle fade at trip start
+        ("wear_n_parallel", "f8"), ("wear_cell_capacity_ah", "f8"), ("wear_temp_k", "f8"),
+        ("wear_cycle_fade_pct", "f8"),
     ]
 )
 

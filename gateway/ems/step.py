@@ -35,6 +35,7 @@ from gateway.ems.strategies import (
     STRATEGY_LOAD_FOLLOWING,
     STRATEGY_STOP_START,
 )
+from gateway.ems.wear import trial_wear_cost
 from vehicle.lookup import soc_lookup
 
 
@@ -310,6 +311,9 @@ def _trial_cost(st, pr, trial: float, voc: float, r_dis: float, r_chg: float, p_
     if p_bat_phys > 0.0:
         if predicted_cell_voltage(voc, r_dis, pr.n_series, p_bat_phys) < pr.cell_v_limit:
             cost = np.inf
+    if pr.wear_weight_kg_pct > 0.0:
+        # section 6: fade of the measured (not perceived) battery current, priced (wear.py)
+        cost += trial_wear_cost(pr, p_bat_phys, voc)
     return cost
 
 
@@ -381,6 +385,8 @@ def _ecms(st, pr, voc: float, r_dis: float, r_chg: float, p_dem: float, soc: flo
                 p = pr.apu_max_w
         p_bat = p_dem - p
         cost = apu_cost(pr, p, 0.0)
+        if pr.wear_weight_kg_pct > 0.0:  # section 6 wear term, as in _trial_cost (wear.py)
+            cost += trial_wear_cost(pr, p_bat, voc)
         if p_bat >= 0.0:
             eta_d = eta_discharge(voc, r_dis, p_bat)
             if not (eta_d == eta_d):
