@@ -33,7 +33,9 @@ from gateway.simulator.dp_model import (
     BIG_LIMIT,
     DpModel,
     apu_index,
+    exact_cost,
     exact_transition,
+    interval_fade_pct,
     interval_soc_drop,
 )
 from gateway.simulator.loop import STOP_NONE, record_step
@@ -92,6 +94,8 @@ def _backward(pr, t, k_hi, k_lo, v) -> None:
     bh = band_soc[1] - band_soc[0]
     drop = np.empty((n_x, n_u, nb))
     ok = np.empty((n_x, n_u, nb), dtype=np.bool_)
+    wear_w = t.wear_weight_kg_pct
+    wear = np.zeros((n_x, n_u, nb))  # weighted fade per interval, only when wear_w > 0
     band_of = np.empty(n_soc, dtype=np.int64)
     band_w = np.empty(n_soc)
     best = np.empty(n_soc)
@@ -116,6 +120,10 @@ def _backward(pr, t, k_hi, k_lo, v) -> None:
                                              apu_power_w[x, u], cell_v_limit, dt_s)
                     drop[x, u, b] = d
                     ok[x, u, b] = f
+                    if wear_w > 0.0:
+                        wear[x, u, b] = wear_w * interval_fade_pct(
+                            pr, t, ocv, band_table[b, 1], band_table[b, 2], band_table[b, 4], t0, n,
+                            apu_power_w[x, u])
         for x in range(n_x):
             for i in range(n_soc):
                 best[i] = BIG
@@ -146,6 +154,9 @@ def _backward(pr, t, k_hi, k_lo, v) -> None:
                     va = nxt[j]
                     vb = nxt[j + 1]
                     c = fuel + va + (xf - j) * (vb - va) + extra
+                    if wear_w > 0.0:
+                        w0 = wear[x, u, b]
+                        c += w0 + band_w[i] * (wear[x, u, b + 1] - w0)
                     if c < best[i] and va < BIG_LIMIT and vb < BIG_LIMIT:
                         best[i] = c
             for i in range(n_soc):
@@ -184,6 +195,7 @@ def best_decision(pr, t, k, soc, x, v) -> int:
         sn, xn, fuel, ok = exact_transition(pr, t, k, soc, x, u)
         if not ok:
             continue
+        fuel = exact_cost(pr, t, k, soc, x, u, fuel)
         val = _interp(v[k + 1, xn], sn, t.soc_grid_start, t.soc_step, t.penalty_kg_per_frac)
         if val >= BIG_LIMIT:
             continue

@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
+from gateway.ems.wear import fade_rate_pct_per_s
 from plant_emulator.model.plant_step import (
     APU_OFF,
     APU_RUNNING,
@@ -109,6 +110,12 @@ class DpTables(NamedTuple):
     soc_grid_start: float  # soc_grid[0]
     soc_step: float
     apu_state_step_w: float
+    # section 6 wear term (issue 15): cost = fuel + weight x fade (gateway/ems/wear.py)
+    wear_weight_kg_pct: float
+    wear_n_parallel: float
+    wear_cell_capacity_ah: float
+    wear_temp_k: float
+    wear_cycle_fade_pct: float
 
 
 @dataclass
@@ -133,6 +140,13 @@ class DpModel:
     soc_start: float
     penalty_kg_per_frac: float
     apu_state_step_w: float
+    # section 6 wear term: kg of fuel per % of fade (0 = fuel only, today's DP) and the
+    # EMS's fade estimate's inputs (gateway/ems/wear.py)
+    wear_weight_kg_pct: float = 0.0
+    wear_n_parallel: float = 1.0
+    wear_cell_capacity_ah: float = 1.0
+    wear_temp_k: float = 298.15
+    wear_cycle_fade_pct: float = 0.0
 
     @property
     def n_intervals(self) -> int:
@@ -143,7 +157,10 @@ class DpModel:
         return DpTables(self.load_w, int(self.interval_ticks), self.apu_power_w, self.fuel_cum_kg,
                         self.next_state, self.band_soc, self.band_table, self.soc_grid, self.demand_w,
                         float(self.cell_v_limit), float(self.dt_s), float(self.penalty_kg_per_frac),
-                        float(self.soc_grid[0]), float(self.soc_step), float(self.apu_state_step_w))
+                        float(self.soc_grid[0]), float(self.soc_step), float(self.apu_state_step_w),
+                        float(self.wear_weight_kg_pct), float(self.wear_n_parallel),
+                        float(self.wear_cell_capacity_ah), float(self.wear_temp_k),
+                        float(self.wear_cycle_fade_pct))
 
     @property
     def n_states(self) -> int:
@@ -257,6 +274,36 @@ def interval_soc_drop(pr, ocv, r_dis, r_chg, p_dis, p_chg, load_w, t0, n, apu_w_
 
 
 @njit(cache=True)
+def interval_fade_pct(pr, t, ocv, r_dis, r_chg, p_chg, t0, n, apu_w_row):
+    """Capacity fade (%) the interval's battery currents cause: the EMS's wear estimate
+    (``fade_rate_pct_per_s``) on the currents ``interval_soc_drop`` solves."""
+    fade = 0.0
+    for k in range(n):
+        p = t.load_w[t0 + k] - apu_w_row[k]
+        if p > 0.0:
+            i = solve_current(ocv, r_dis, p)
+        else:
+            if p < -p_chg:
+                p = -p_chg
+            i = -(-ocv + math.sqrt(ocv * ocv - 4.0 * r_chg * p)) / (2.0 * r_chg)
+        fade += fade_rate_pct_per_s(i, t.wear_n_parallel, t.wear_cell_capacity_ah, t.wear_temp_k,
+                                    t.wear_cycle_fade_pct)
+    return fade * t.dt_s
+
+
+@njit(cache=True)
+def exact_cost(pr, t, k, soc, x, u, fuel):
+    """The DP's stage cost from the exact SoC: fuel, plus the weighted fade when w > 0."""
+    if t.wear_weight_kg_pct > 0.0:
+        t0 = k * t.interval_ticks
+        n = min(t.interval_ticks, t.load_w.shape[0] - t0)
+        ocv, r_dis, r_chg, _, p_chg = battery_limits(pr, soc)
+        fuel += t.wear_weight_kg_pct * interval_fade_pct(pr, t, ocv, r_dis, r_chg, p_chg, t0, n,
+                                                         t.apu_power_w[x, u])
+    return fuel
+
+
+@njit(cache=True)
 def exact_transition(pr, t, k, soc, x, u):
     """(next SoC, next APU index, fuel kg, feasible) of the DP model (tables ``t``) at the exact SoC."""
     t0 = k * t.interval_ticks
@@ -277,11 +324,12 @@ def demand_levels_w(plant: PlantParams, step_w: float) -> np.ndarray:
 
 def build_model(profile_mps: np.ndarray, plant: PlantParams, dt_s: float, cell_v_limit: float,
                 soc_final_min_frac: float, cfg: DpConfig,
-                soc_start_frac: float | None = None) -> DpModel:
+                soc_start_frac: float | None = None, wear_weight_kg_pct: float = 0.0) -> DpModel:
     """Tabulate the DP model for ``cfg.horizon_repeats`` repeats of a 10 Hz speed profile.
 
     The horizon must end at or above ``soc_final_min_frac`` (plus the margin); it starts at
-    ``soc_start_frac`` (default: the same SoC) with the APU off.
+    ``soc_start_frac`` (default: the same SoC) with the APU off. ``wear_weight_kg_pct`` > 0
+    adds section 6's wear term to the stage cost (docs/EMS.md).
     """
     soc_target = soc_final_min_frac + cfg.terminal_margin_frac
     pl_pr = make_plant_params(plant)
@@ -317,4 +365,6 @@ def build_model(profile_mps: np.ndarray, plant: PlantParams, dt_s: float, cell_v
                    band, table, cell_v_limit, soc_target,
                    soc_final_min_frac if soc_start_frac is None else soc_start_frac,
                    cfg.terminal_penalty_kg_per_frac,
-                   cfg.apu_state_step_w)
+                   cfg.apu_state_step_w, wear_weight_kg_pct, float(plant.battery.cells_parallel),
+                   plant.battery.cell_capacity_ah, plant.ageing.ambient_k,
+                   plant.ageing.initial_cycle_fade_pct)

@@ -51,7 +51,7 @@ def solve_for_cycle(cycle: DriveCycle, plant: PlantParams, ems: EmsConfig, dp_cf
                     soc_start_frac: float | None = None) -> DpSolution:
     profile = np.ascontiguousarray(resample_speed_mps(cycle, ems.dt_s), dtype=np.float64)
     model = build_model(profile, plant, ems.dt_s, ems.cell_voltage_limit_v, soc_final_min_frac,
-                        dp_cfg, soc_start_frac)
+                        dp_cfg, soc_start_frac, ems.wear_weight_kg_per_pct)
     return solve_dp(model, progress)
 
 
