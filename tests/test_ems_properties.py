@@ -32,11 +32,12 @@ tick_inputs = st.tuples(
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-@pytest.mark.parametrize("strategy", ["adaptive", "load-following", "stop-start", "ecms"])
+@pytest.mark.parametrize("strategy, wear", [("adaptive", 0.0), ("load-following", 0.0), ("stop-start", 0.0),
+                                            ("ecms", 0.0), ("adaptive", 1000.0), ("ecms", 1000.0)])
 @SETTINGS
 @given(seq=st.lists(tick_inputs, min_size=1, max_size=80), soc0=st.floats(0.3, 1.0))
-def test_demand_always_within_apu_limits(strategy, seq, soc0):
-    s = make_strategy(make_ems_config(strategy=strategy), PLANT, soc_frac=soc0)
+def test_demand_always_within_apu_limits(strategy, wear, seq, soc0):
+    s = make_strategy(make_ems_config(strategy=strategy, wear_weight_kg_per_pct=wear), PLANT, soc_frac=soc0)
     for values in seq:
         d = s.step(EmsInputs(*values))
         assert 0.0 <= d.apu_demand_w <= APU_MAX_W
