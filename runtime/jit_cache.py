@@ -18,6 +18,7 @@ _ROOT = Path(__file__).resolve().parent.parent
 _JIT_SOURCES = (
     "gateway/ems/equations.py",
     "gateway/ems/step.py",
+    "gateway/ems/online.py",
     "plant_emulator/model/plant_step.py",
     "vehicle/lookup.py",
     "gateway/simulator/loop.py",

@@ -73,6 +73,28 @@ class EmsConfig:
     zone_weight: float = setting(
         0.0, lo=0.0, hi=ZONE_WEIGHT_MAX, unit="1",
         doc="[paper] 6: emissions-zone weight; fuel burned now costs (1 + w) times its mass in eq. (10)")
+    # The online strategy (ours, gateway/ems/online.py; docs/EMS.md "The online strategy"):
+    # one calibration for every cycle, chosen as docs/EMS.md states.
+    online_power_w: float = setting(35000.0, lo=0.0, hi=1e6, unit="W",
+                                    doc="online: APU power while on (35 kW = the locus optimum, Fig. 4)")
+    online_window_s: int = setting(10, lo=0, hi=20, unit="s",
+                                   doc="online: trailing window of the demand mean the start/stop rule reads")
+    online_start_w: float = setting(20000.0, lo=0.0, hi=1e6, unit="W",
+                                    doc="online: start early (below online_soc_start_frac) at this mean demand")
+    online_stop_w: float = setting(20000.0, lo=0.0, hi=1e6, unit="W",
+                                   doc="online: above online_soc_stop_frac, stop once the mean demand is below this")
+    online_soc_low_frac: float = setting(0.35, lo=0.0, hi=0.95, unit="fraction",
+                                         doc="online: thermostat floor, the APU starts below it whatever the demand")
+    online_soc_start_frac: float = setting(0.40, lo=0.0, hi=0.95, unit="fraction",
+                                           doc="online: below this SoC a high mean demand starts the APU")
+    online_soc_stop_frac: float = setting(0.40, lo=0.0, hi=0.95, unit="fraction",
+                                          doc="online: above this SoC a low mean demand stops the APU")
+    online_soc_max_frac: float = setting(0.45, lo=0.0, hi=0.95, unit="fraction",
+                                         doc="online: the APU stops above this SoC whatever the demand")
+    online_min_on_s: float = setting(20.0, lo=0.0, hi=3600.0, unit="s",
+                                     doc="online: minimum on time, spreads a start's cost over its fuel")
+    online_kinetic_credit: int = setting(1, lo=0, hi=1,
+                                         doc="online: 1 = the SoC read gains the section 3.5.2 kinetic credit")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -87,6 +109,12 @@ def make_ems_config(source: Origins = "defaults", **values: Any) -> EmsConfig:
     if cfg.recovery_release_soc_frac < cfg.socl_frac:
         raise EmsConfigError(f"{where(source, 'recovery_release_soc_frac')}: ems.recovery_release_soc_frac "
                              "must not be below ems.socl_frac")
+    if not (cfg.online_soc_low_frac <= cfg.online_soc_start_frac and cfg.online_soc_low_frac <= cfg.online_soc_stop_frac
+            and cfg.online_soc_start_frac <= cfg.online_soc_max_frac
+            and cfg.online_soc_stop_frac <= cfg.online_soc_max_frac):
+        raise EmsConfigError(f"{where(source, 'online_soc_max_frac')}: ems.online_soc_low_frac <= "
+                             "ems.online_soc_start_frac, ems.online_soc_stop_frac <= ems.online_soc_max_frac "
+                             "must hold")
     if round(cfg.filter_s / cfg.dt_s) > FILTER_MAX:
         raise EmsConfigError(f"{where(source, 'filter_s')}: ems.filter_s / ems.dt_s exceeds {FILTER_MAX} ticks")
     return cfg
@@ -137,6 +165,16 @@ def build_ems_params(cfg: EmsConfig, plant: PlantParams) -> np.ndarray:
     r["ecms_soc_gain"] = cfg.ecms_soc_gain
     r["wear_weight_kg_pct"] = cfg.wear_weight_kg_per_pct
     r["zone_weight"] = cfg.zone_weight
+    r["online_power_w"] = min(cfg.online_power_w, plant.apu.max_power_w)
+    r["online_window_s"] = cfg.online_window_s
+    r["online_start_w"] = cfg.online_start_w
+    r["online_stop_w"] = cfg.online_stop_w
+    r["online_soc_low"] = cfg.online_soc_low_frac
+    r["online_soc_start"] = cfg.online_soc_start_frac
+    r["online_soc_stop"] = cfg.online_soc_stop_frac
+    r["online_soc_max"] = cfg.online_soc_max_frac
+    r["online_min_on_ticks"] = int(round(cfg.online_min_on_s / cfg.dt_s))
+    r["online_kinetic_credit"] = cfg.online_kinetic_credit
     return rec
 
 

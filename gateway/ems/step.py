@@ -29,10 +29,12 @@ from gateway.ems.equations import (
     update_delta,
     window_mean,
 )
+from gateway.ems.online import online_step
 from gateway.ems.strategies import (
     STRATEGY_ADAPTIVE,
     STRATEGY_ECMS,
     STRATEGY_LOAD_FOLLOWING,
+    STRATEGY_ONLINE,
     STRATEGY_STOP_START,
 )
 from vehicle.lookup import soc_lookup
@@ -229,6 +231,14 @@ def ems_step(st_arr, pr_arr, pack_voltage_v: float, pack_current_a: float,
             demand = raw
         elif pr.strategy == STRATEGY_STOP_START:
             raw = pr.ss_power_w if st.latched == 1 else 0.0
+            demand = raw
+        elif pr.strategy == STRATEGY_ONLINE:
+            credit = e_kin / pr.pack_energy_j if pr.online_kinetic_credit == 1 else 0.0
+            raw, vprot = online_step(st, pr, voc, r_dis, p_dem, soc, credit)
+            if vprot:
+                protect |= PROT_CELL_VOLTAGE
+            if p_dem >= pr.apu_max_w:
+                protect |= PROT_MAX_APU
             demand = raw
         _means(st, pr, voc, r_dis, r_chg, p_bat_meas, p_apu_meas, p_dem, dt)
     if not (demand > 0.0):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 # Kernel branch ids (``EmsConfig`` -> ``EMS_PARAMS_DTYPE.strategy``); ems_step dispatches on them.
 STRATEGY_ADAPTIVE, STRATEGY_LOAD_FOLLOWING, STRATEGY_STOP_START, STRATEGY_ECMS = 0, 1, 2, 3
+STRATEGY_ONLINE = 4
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,13 @@ STRATEGY_TABLE: tuple[StrategySpec, ...] = (
                  STRATEGY_STOP_START, ("stop_start_power_w", "latch_on_soc_frac", "latch_off_soc_frac")),
     StrategySpec("ecms", "equivalent-consumption minimisation with SoC feedback (not in the paper)",
                  STRATEGY_ECMS, ("ecms_equivalence", "ecms_soc_target_frac", "ecms_soc_gain")),
+    StrategySpec("online", "ours, causal: APU at its 35 kW best point, started early while the "
+                 "trailing demand is high, kept on while it stays high, 35-40 % SoC band as fallback",
+                 STRATEGY_ONLINE,
+                 ("online_power_w", "online_window_s", "online_start_w", "online_stop_w",
+                  "online_soc_low_frac", "online_soc_start_frac", "online_soc_stop_frac",
+                  "online_soc_max_frac", "online_min_on_s", "online_kinetic_credit",
+                  "kinetic_recovery_frac", "cell_voltage_limit_v")),
     StrategySpec("dp", "global optimum by dynamic programming: knows the whole cycle, so offline only "
                  "(hil simulate, hil table1)", None),
 )

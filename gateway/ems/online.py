@@ -1,0 +1,65 @@
+"""The "online" strategy: a demand-aware thermostat at the APU's best operating point (ours).
+
+Not in the paper (issue 15, item 5). Causal: it reads only what the EMS measures each tick
+(P_dem of Fig. 6, SoC, vehicle speed) and the trailing-demand ring every strategy keeps; it
+knows nothing of the cycle ahead. Why it works is in docs/EMS.md ("The online strategy"):
+
+- when the APU runs, it runs at its best point (35 kW, the top of the Fig. 4 locus, 31.2 %);
+  anything lower burns more fuel per joule than the battery round trip loses;
+- what is left to choose is WHEN it runs. A joule the APU makes while the vehicle draws it
+  goes straight to the wheels; one made while the vehicle idles is stored and comes back
+  through the pack's charge and discharge losses. So the APU starts early (already below
+  ``online_soc_start_frac``) while the trailing mean demand is high, stays on past the top
+  of the band while it is still high, and the 35 %-40 % thermostat band of stop-start is the
+  fallback that holds charge whatever the driving;
+- a minimum on time spreads each start's cost (crank energy + enrichment) over enough fuel.
+
+Time passes by ``dt_s`` per call (ticks), never a clock. Units: W, s, SoC as a fraction.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from gateway.ems.equations import predicted_cell_voltage, window_mean
+
+
+@njit(cache=True)
+def online_step(st, pr, voc: float, r_dis: float, p_dem: float, soc: float, e_kin_frac: float):
+    """One charge-sustaining tick; returns (APU demand in W, voltage protection acted).
+
+    ``e_kin_frac`` is the kinetic energy the vehicle will give back on the way to rest, as a
+    fraction of the pack (section 3.5.2's compensation): the SoC the rule reads is the SoC
+    plus that credit, so a fast stretch does not start the APU for charge regeneration will
+    bring anyway.
+    """
+    soc_eff = soc + e_kin_frac
+    mean_w = window_mean(st, pr.online_window_s)
+    on = st.online_on == 1
+    vprot = False
+    # 3.5.2: with the APU off, would the battery alone pull a cell below the limit?
+    if p_dem > 0.0 and predicted_cell_voltage(voc, r_dis, pr.n_series, p_dem) < pr.cell_v_limit:
+        vprot = True
+    if on:
+        st.online_on_ticks += 1
+        may_stop = st.online_on_ticks >= pr.online_min_on_ticks
+        if soc_eff >= pr.online_soc_max:
+            on = False  # the band's hard top: no charge above it, whatever the demand or time
+        elif soc_eff >= pr.online_soc_stop and mean_w < pr.online_stop_w and may_stop:
+            on = False  # full enough and the vehicle no longer takes the power directly
+    else:
+        start = soc_eff < pr.online_soc_low  # the thermostat floor: charge must be held
+        if soc_eff < pr.online_soc_start and mean_w >= pr.online_start_w:
+            start = True  # demand high: most of the APU's output goes straight to traction
+        if vprot:
+            start = True  # section 3.5.2: the battery alone must not carry this demand
+        # No section 3.5.1 rule 1 start: a demand above the APU maximum lasts seconds (an
+        # acceleration), shorter than crank + ramp (about 3 s); starting for it cost a start
+        # per acceleration (Artemis: 299 starts against stop-start's 49) and filled the pack.
+        if start:
+            on = True
+            st.online_on_ticks = 0
+    st.online_on = 1 if on else 0
+    if not on:
+        return 0.0, vprot
+    return pr.online_power_w, vprot
