@@ -76,14 +76,15 @@ class EmsConfig:
     # The online strategy (ours, gateway/ems/online.py; docs/EMS.md "The online strategy"):
     # one calibration for every cycle, chosen as docs/EMS.md states.
     online_power_w: float = setting(35000.0, lo=0.0, hi=1e6, unit="W",
-                                    doc="online: APU power while on (35 kW = the locus optimum, Fig. 4)")
-    online_window_s: int = setting(10, lo=0, hi=20, unit="s",
-                                   doc="online: trailing window of the demand mean the start/stop rule reads")
-    online_start_w: float = setting(20000.0, lo=0.0, hi=1e6, unit="W",
+                                    doc="online: APU power while on (35 kW = the locus optimum, Fig. 4); "
+                                    "held inside the APU's [min, max]")
+    online_mean_tau_s: float = setting(20.0, lo=0.1, hi=3600.0, unit="s",
+                                       doc="online: time constant of the mean demand the start/stop rule reads")
+    online_start_w: float = setting(30000.0, lo=0.0, hi=1e6, unit="W",
                                     doc="online: start early (below online_soc_start_frac) at this mean demand")
-    online_stop_w: float = setting(20000.0, lo=0.0, hi=1e6, unit="W",
+    online_stop_w: float = setting(15000.0, lo=0.0, hi=1e6, unit="W",
                                    doc="online: above online_soc_stop_frac, stop once the mean demand is below this")
-    online_soc_low_frac: float = setting(0.35, lo=0.0, hi=0.95, unit="fraction",
+    online_soc_low_frac: float = setting(0.33, lo=0.0, hi=0.95, unit="fraction",
                                          doc="online: thermostat floor, the APU starts below it whatever the demand")
     online_soc_start_frac: float = setting(0.40, lo=0.0, hi=0.95, unit="fraction",
                                            doc="online: below this SoC a high mean demand starts the APU")
@@ -91,10 +92,11 @@ class EmsConfig:
                                           doc="online: above this SoC a low mean demand stops the APU")
     online_soc_max_frac: float = setting(0.45, lo=0.0, hi=0.95, unit="fraction",
                                          doc="online: the APU stops above this SoC whatever the demand")
-    online_min_on_s: float = setting(20.0, lo=0.0, hi=3600.0, unit="s",
+    online_min_on_s: float = setting(30.0, lo=0.0, hi=3600.0, unit="s",
                                      doc="online: minimum on time, spreads a start's cost over its fuel")
-    online_kinetic_credit: int = setting(1, lo=0, hi=1,
-                                         doc="online: 1 = the SoC read gains the section 3.5.2 kinetic credit")
+    online_start_slope: int = setting(1, lo=0, hi=1,
+                                      doc="online: 1 = the start demand falls linearly from online_start_w at "
+                                      "online_soc_start_frac to 0 at online_soc_low_frac; 0 = flat")
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -165,8 +167,8 @@ def build_ems_params(cfg: EmsConfig, plant: PlantParams) -> np.ndarray:
     r["ecms_soc_gain"] = cfg.ecms_soc_gain
     r["wear_weight_kg_pct"] = cfg.wear_weight_kg_per_pct
     r["zone_weight"] = cfg.zone_weight
-    r["online_power_w"] = min(cfg.online_power_w, plant.apu.max_power_w)
-    r["online_window_s"] = cfg.online_window_s
+    r["online_power_w"] = min(max(cfg.online_power_w, plant.apu.min_power_w), plant.apu.max_power_w)
+    r["online_mean_gain"] = min(1.0, cfg.dt_s / cfg.online_mean_tau_s)  # first-order filter per tick
     r["online_start_w"] = cfg.online_start_w
     r["online_stop_w"] = cfg.online_stop_w
     r["online_soc_low"] = cfg.online_soc_low_frac
@@ -174,7 +176,7 @@ def build_ems_params(cfg: EmsConfig, plant: PlantParams) -> np.ndarray:
     r["online_soc_stop"] = cfg.online_soc_stop_frac
     r["online_soc_max"] = cfg.online_soc_max_frac
     r["online_min_on_ticks"] = int(round(cfg.online_min_on_s / cfg.dt_s))
-    r["online_kinetic_credit"] = cfg.online_kinetic_credit
+    r["online_start_slope"] = cfg.online_start_slope
     return rec
 
 

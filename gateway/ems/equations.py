@@ -47,10 +47,10 @@ EMS_PARAMS_DTYPE = np.dtype(
         ("ecms_equivalence", "f8"), ("ecms_soc_target", "f8"), ("ecms_soc_gain", "f8"),
         ("wear_weight_kg_pct", "f8"), ("zone_weight", "f8"),  # section 6 weights, 0 = the paper
         # the online strategy (gateway/ems/online.py, docs/EMS.md)
-        ("online_power_w", "f8"), ("online_window_s", "i8"), ("online_start_w", "f8"),
+        ("online_power_w", "f8"), ("online_mean_gain", "f8"), ("online_start_w", "f8"),
         ("online_stop_w", "f8"), ("online_soc_low", "f8"), ("online_soc_start", "f8"),
         ("online_soc_stop", "f8"), ("online_soc_max", "f8"), ("online_min_on_ticks", "i8"),
-        ("online_kinetic_credit", "i8"),
+        ("online_start_slope", "i8"),
     ]
 )
 
@@ -74,7 +74,7 @@ EMS_STATE_DTYPE = np.dtype(
         ("out_p_perceived_w", "f8"), ("out_socl", "f8"), ("out_protect", "i8"), ("out_delta", "f8"),
         ("out_s_apu", "f8"), ("out_eta_dis", "f8"), ("out_eta_chg", "f8"), ("out_s_chg", "f8"),
         ("trial_w", "f8", (N_WINDOWS,)), ("trial_cost", "f8", (N_WINDOWS,)),
-        ("online_on", "i8"), ("online_on_ticks", "i8"),  # the online strategy's APU latch
+        ("online_on", "i8"), ("online_on_ticks", "i8"), ("online_mean_w", "f8"),  # online strategy
     ]
 )
 
@@ -163,6 +163,7 @@ def ems_init(st_arr, pr_arr, soc_frac: float) -> None:
     st.trial_cost[:] = 0.0
     st.online_on = 0
     st.online_on_ticks = 0
+    st.online_mean_w = 0.0
 
 
 @njit(cache=True)

@@ -21,20 +21,24 @@ from __future__ import annotations
 
 from numba import njit
 
-from gateway.ems.equations import predicted_cell_voltage, window_mean
+from gateway.ems.equations import predicted_cell_voltage
+
+# A finite but absurd P_dem (a corrupt frame the gateway's range check missed) must not
+# overflow the mean into inf/NaN for good: the 414E's pack gives at most 300 kW.
+MEAN_INPUT_LIMIT_W = 1.0e6
 
 
 @njit(cache=True)
-def online_step(st, pr, voc: float, r_dis: float, p_dem: float, soc: float, e_kin_frac: float):
-    """One charge-sustaining tick; returns (APU demand in W, voltage protection acted).
-
-    ``e_kin_frac`` is the kinetic energy the vehicle will give back on the way to rest, as a
-    fraction of the pack (section 3.5.2's compensation): the SoC the rule reads is the SoC
-    plus that credit, so a fast stretch does not start the APU for charge regeneration will
-    bring anyway.
-    """
-    soc_eff = soc + e_kin_frac
-    mean_w = window_mean(st, pr.online_window_s)
+def online_step(st, pr, voc: float, r_dis: float, p_dem: float, soc: float):
+    """One charge-sustaining tick; returns (APU demand in W, voltage protection acted)."""
+    # The minute-scale mean demand: a first-order filter of P_dem (time constant
+    # online_mean_tau_s). Sustained demand, not an acceleration, is what the APU can meet
+    # directly once it has cranked and ramped.
+    x = p_dem if p_dem < MEAN_INPUT_LIMIT_W else MEAN_INPUT_LIMIT_W
+    if x < -MEAN_INPUT_LIMIT_W:
+        x = -MEAN_INPUT_LIMIT_W
+    st.online_mean_w += (x - st.online_mean_w) * pr.online_mean_gain
+    mean_w = st.online_mean_w
     on = st.online_on == 1
     vprot = False
     # 3.5.2: with the APU off, would the battery alone pull a cell below the limit?
@@ -43,23 +47,39 @@ def online_step(st, pr, voc: float, r_dis: float, p_dem: float, soc: float, e_ki
     if on:
         st.online_on_ticks += 1
         may_stop = st.online_on_ticks >= pr.online_min_on_ticks
-        if soc_eff >= pr.online_soc_max:
+        if soc >= pr.online_soc_max:
             on = False  # the band's hard top: no charge above it, whatever the demand or time
-        elif soc_eff >= pr.online_soc_stop and mean_w < pr.online_stop_w and may_stop:
+        elif soc >= pr.online_soc_stop and mean_w < pr.online_stop_w and may_stop:
             on = False  # full enough and the vehicle no longer takes the power directly
     else:
-        start = soc_eff < pr.online_soc_low  # the thermostat floor: charge must be held
-        if soc_eff < pr.online_soc_start and mean_w >= pr.online_start_w:
+        start = soc < pr.online_soc_low  # the thermostat floor: charge must be held
+        if soc < pr.online_soc_start and mean_w >= start_threshold_w(pr, soc):
             start = True  # demand high: most of the APU's output goes straight to traction
-        if vprot:
-            start = True  # section 3.5.2: the battery alone must not carry this demand
         # No section 3.5.1 rule 1 start: a demand above the APU maximum lasts seconds (an
         # acceleration), shorter than crank + ramp (about 3 s); starting for it cost a start
         # per acceleration (Artemis: 299 starts against stop-start's 49) and filled the pack.
         if start:
             on = True
             st.online_on_ticks = 0
+    if vprot and not on:
+        # section 3.5.2 before any band or time: the battery alone must not carry this demand
+        on = True
+        st.online_on_ticks = 0
     st.online_on = 1 if on else 0
     if not on:
         return 0.0, vprot
     return pr.online_power_w, vprot
+
+
+@njit(cache=True)
+def start_threshold_w(pr, soc: float) -> float:
+    """Mean demand that starts the APU early: ``online_start_w`` at ``online_soc_start``,
+    falling linearly to 0 W at the floor ``online_soc_low`` when ``online_start_slope`` is
+    1 (the emptier the pack, the less the rule waits for a good moment); flat when 0."""
+    span = pr.online_soc_start - pr.online_soc_low
+    if span <= 0.0 or pr.online_start_slope == 0:
+        return pr.online_start_w
+    frac = (soc - pr.online_soc_low) / span
+    if frac < 0.0:
+        frac = 0.0
+    return pr.online_start_w * frac

@@ -233,8 +233,7 @@ def ems_step(st_arr, pr_arr, pack_voltage_v: float, pack_current_a: float,
             raw = pr.ss_power_w if st.latched == 1 else 0.0
             demand = raw
         elif pr.strategy == STRATEGY_ONLINE:
-            credit = e_kin / pr.pack_energy_j if pr.online_kinetic_credit == 1 else 0.0
-            raw, vprot = online_step(st, pr, voc, r_dis, p_dem, soc, credit)
+            raw, vprot = online_step(st, pr, voc, r_dis, p_dem, soc)
             if vprot:
                 protect |= PROT_CELL_VOLTAGE
             if p_dem >= pr.apu_max_w:

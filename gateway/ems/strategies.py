@@ -44,10 +44,10 @@ STRATEGY_TABLE: tuple[StrategySpec, ...] = (
     StrategySpec("online", "ours, causal: APU at its 35 kW best point, started early while the "
                  "trailing demand is high, kept on while it stays high, 35-40 % SoC band as fallback",
                  STRATEGY_ONLINE,
-                 ("online_power_w", "online_window_s", "online_start_w", "online_stop_w",
+                 ("online_power_w", "online_mean_tau_s", "online_start_w", "online_stop_w",
                   "online_soc_low_frac", "online_soc_start_frac", "online_soc_stop_frac",
-                  "online_soc_max_frac", "online_min_on_s", "online_kinetic_credit",
-                  "kinetic_recovery_frac", "cell_voltage_limit_v")),
+                  "online_soc_max_frac", "online_min_on_s", "online_start_slope",
+                  "cell_voltage_limit_v")),
     StrategySpec("dp", "global optimum by dynamic programming: knows the whole cycle, so offline only "
                  "(hil simulate, hil table1)", None),
 )
