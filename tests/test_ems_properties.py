@@ -32,7 +32,7 @@ tick_inputs = st.tuples(
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-@pytest.mark.parametrize("strategy", ["adaptive", "load-following", "stop-start", "ecms"])
+@pytest.mark.parametrize("strategy", ["adaptive", "load-following", "stop-start", "ecms", "online"])
 @SETTINGS
 @given(seq=st.lists(tick_inputs, min_size=1, max_size=80), soc0=st.floats(0.3, 1.0))
 def test_demand_always_within_apu_limits(strategy, seq, soc0):

@@ -94,6 +94,31 @@ def test_pure_lockstep_tracks_sil_within_quantisation() -> None:
     assert abs(hil["fuel"][-1] - trace["fuel_used_kg"][-1]) <= 1e-4 * trace["fuel_used_kg"][-1]
 
 
+@pytest.mark.parametrize("cycle, soc_start", [("us06", 0.39), ("nedc", 0.335)])
+def test_online_strategy_hil_over_the_bus_equals_the_pure_lockstep_and_sil(cycle, soc_start) -> None:
+    """Issue 15: the online strategy on the bus. US06 from 39 % starts it on demand and stops
+    it; NEDC from 33.5 % starts it at the floor. Its demand is 0 or 35 kW, so the bus's
+    quantisation can only move a switch by the tick at which a quantised SoC crosses a band
+    edge (measured: identical on US06, one tick on NEDC = 0.26 g of fuel)."""
+    n = 3000
+    run = run_bus_lockstep(RunSpec(cycle=cycle, soc_start_frac=soc_start, strategy="online"), n,
+                           sync_timeout_s=10.0)
+    reference = lockstep((), n, strategy="online", soc_start_frac=soc_start, cycle=cycle)
+    assert run.emulator["sync_timeouts"] == 0
+    assert float(run.emulator_core.state[0]["fuel_used_kg"]) == float(reference.emulator.state[0]["fuel_used_kg"])
+    assert float(run.emulator_core.state[0]["soc_frac"]) == float(reference.emulator.state[0]["soc_frac"])
+    assert run.gateway_core.counts()["mode_ticks"] == reference.gateway.counts()["mode_ticks"]
+    result = run_simulation(load_cycle(cycle), PLANT, make_ems_config(strategy="online"), "cs",
+                            soc_start_frac=soc_start, max_steps=n)
+    trace, hil = result.trace, reference.trace
+    rows = np.round(trace["t_s"] / 0.1).astype(int) - 1
+    on_sil = trace["apu_demand_w"] > 0.0
+    assert np.count_nonzero(np.diff(on_sil.astype(int))) >= 2  # the stretch starts and stops it
+    assert abs(int(np.count_nonzero(hil["demand"][rows] > 0.0)) - int(np.count_nonzero(on_sil))) <= 1
+    assert np.max(np.abs(hil["soc"][rows] - trace["soc_frac"])) <= 1e-4
+    assert np.max(np.abs(hil["fuel"][rows] - trace["fuel_used_kg"])) <= 0.5e-3  # two ticks at 35 kW
+
+
 @pytest.mark.parametrize("suffix", [".asc", ".blf", ".log", ".trc", ".csv", ".mf4"])
 def test_bus_log_replays_to_the_recorded_decisions(tmp_path, suffix: str) -> None:  # type: ignore[no-untyped-def]
     log = tmp_path / f"run{suffix}"
