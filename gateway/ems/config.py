@@ -111,12 +111,15 @@ def make_ems_config(source: Origins = "defaults", **values: Any) -> EmsConfig:
     if cfg.recovery_release_soc_frac < cfg.socl_frac:
         raise EmsConfigError(f"{where(source, 'recovery_release_soc_frac')}: ems.recovery_release_soc_frac "
                              "must not be below ems.socl_frac")
-    if not (cfg.online_soc_low_frac <= cfg.online_soc_start_frac and cfg.online_soc_low_frac <= cfg.online_soc_stop_frac
-            and cfg.online_soc_start_frac <= cfg.online_soc_max_frac
-            and cfg.online_soc_stop_frac <= cfg.online_soc_max_frac):
-        raise EmsConfigError(f"{where(source, 'online_soc_max_frac')}: ems.online_soc_low_frac <= "
-                             "ems.online_soc_start_frac, ems.online_soc_stop_frac <= ems.online_soc_max_frac "
-                             "must hold")
+    # the online strategy's band: floor <= start, stop <= top (docs/EMS.md)
+    for lower, upper in (("online_soc_low_frac", "online_soc_start_frac"),
+                         ("online_soc_low_frac", "online_soc_stop_frac"),
+                         ("online_soc_start_frac", "online_soc_max_frac"),
+                         ("online_soc_stop_frac", "online_soc_max_frac")):
+        if getattr(cfg, lower) > getattr(cfg, upper):
+            named = lower if where(source, lower) != "defaults" else upper
+            raise EmsConfigError(f"{where(source, named)}: ems.{lower} = {getattr(cfg, lower):g} must not exceed "
+                                 f"ems.{upper} = {getattr(cfg, upper):g}")
     if round(cfg.filter_s / cfg.dt_s) > FILTER_MAX:
         raise EmsConfigError(f"{where(source, 'filter_s')}: ems.filter_s / ems.dt_s exceeds {FILTER_MAX} ticks")
     return cfg
