@@ -1,18 +1,19 @@
 """The "online" strategy: a demand-aware thermostat at the APU's best operating point (ours).
 
-Not in the paper (issue 15, item 5). Causal: it reads only what the EMS measures each tick
-(P_dem of Fig. 6, SoC, vehicle speed) and the trailing-demand ring every strategy keeps; it
-knows nothing of the cycle ahead. Why it works is in docs/EMS.md ("The online strategy"):
+Not in the paper (issue 15, item 5). Causal: each tick it reads what every EMS branch reads
+(P_dem of Fig. 6, the SoC, the pack's OCV and resistance at that SoC) and keeps a mean
+demand and an on/off latch of its own; it knows nothing of the cycle ahead. What it does and
+why it works, with the measurements, is in docs/EMS.md ("The online strategy"):
 
-- when the APU runs, it runs at its best point (35 kW, the top of the Fig. 4 locus, 31.2 %);
-  anything lower burns more fuel per joule than the battery round trip loses;
+- when the APU runs, it runs at its best point (35 kW, the top of the Fig. 4 locus, 31.2 %):
+  part load burns more fuel per joule than the battery round trip it would save;
 - what is left to choose is WHEN it runs. A joule the APU makes while the vehicle draws it
-  goes straight to the wheels; one made while the vehicle idles is stored and comes back
-  through the pack's charge and discharge losses. So the APU starts early (already below
-  ``online_soc_start_frac``) while the trailing mean demand is high, stays on past the top
-  of the band while it is still high, and the 35 %-40 % thermostat band of stop-start is the
-  fallback that holds charge whatever the driving;
-- a minimum on time spreads each start's cost (crank energy + enrichment) over enough fuel.
+  goes straight to traction; one made at idle goes through the pack's charge and discharge
+  losses. So while the 20 s mean demand is high the APU starts early (below 40 % SoC, at a
+  threshold falling to 0 at the 33 % floor) and stays on past 40 % (up to 45 %); on light
+  driving the 33-40 % band alone holds charge, as stop-start's band does;
+- a start costs fuel and cranking energy, so it stops only once the mean demand has fallen
+  (and not before a minimum on time).
 
 Time passes by ``dt_s`` per call (ticks), never a clock. Units: W, s, SoC as a fraction.
 """

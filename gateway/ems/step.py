@@ -236,9 +236,7 @@ def ems_step(st_arr, pr_arr, pack_voltage_v: float, pack_current_a: float,
             raw, vprot = online_step(st, pr, voc, r_dis, p_dem, soc)
             if vprot:
                 protect |= PROT_CELL_VOLTAGE
-            if p_dem >= pr.apu_max_w:
-                protect |= PROT_MAX_APU
-            demand = raw
+            demand = raw  # 0 or the set power; no rule 1 (docs/EMS.md), so no PROT_MAX_APU
         _means(st, pr, voc, r_dis, r_chg, p_bat_meas, p_apu_meas, p_dem, dt)
     if not (demand > 0.0):
         demand = 0.0
