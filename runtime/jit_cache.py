@@ -15,26 +15,31 @@ import os
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent.parent
-_JIT_SOURCES = (
-    "gateway/ems/equations.py",
-    "gateway/ems/step.py",
-    "plant_emulator/model/plant_step.py",
-    "vehicle/lookup.py",
-    "gateway/simulator/loop.py",
-)
-_JIT_GLOBS = ("gateway/simulator/dp*.py",)
+# Every module of these packages that mentions numba is part of the key: a hand-kept list
+# went stale twice (a new kernel module served old compiled code after edits).
+_PACKAGES = ("dbc", "runtime", "vehicle", "gateway", "plant_emulator", "dashboards")
+_MARKERS = (b"njit", b"numba")
 
 
-def source_hash() -> str:
+def jit_sources(root: Path = _ROOT) -> list[Path]:
+    """The project's modules that define or call compiled kernels, in a stable order."""
+    found = []
+    for package in _PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            try:
+                text = path.read_bytes()
+            except OSError:
+                continue
+            if any(m in text for m in _MARKERS):
+                found.append(path)
+    return found
+
+
+def source_hash(root: Path = _ROOT) -> str:
     h = hashlib.sha256()
-    files = [_ROOT / p for p in _JIT_SOURCES]
-    for pattern in _JIT_GLOBS:
-        files.extend(sorted(_ROOT.glob(pattern)))
-    for path in files:
-        try:
-            h.update(path.read_bytes())
-        except OSError:
-            continue
+    for path in jit_sources(root):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 

@@ -33,7 +33,7 @@ SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[Healt
 
 
 @pytest.mark.parametrize("strategy, wear", [("adaptive", 0.0), ("load-following", 0.0), ("stop-start", 0.0),
-                                            ("ecms", 0.0), ("adaptive", 1000.0), ("ecms", 1000.0)])
+                                            ("ecms", 0.0), ("online", 0.0), ("adaptive", 1000.0), ("ecms", 1000.0)])
 @SETTINGS
 @given(seq=st.lists(tick_inputs, min_size=1, max_size=80), soc0=st.floats(0.3, 1.0))
 def test_demand_always_within_apu_limits(strategy, wear, seq, soc0):

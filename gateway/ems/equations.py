@@ -50,6 +50,11 @@ EMS_PARAMS_DTYPE = np.dtype(
         # nominal cell temperature and the pack's cycle fade at trip start
         ("wear_n_parallel", "f8"), ("wear_cell_capacity_ah", "f8"), ("wear_temp_k", "f8"),
         ("wear_cycle_fade_pct", "f8"),
+        # the online strategy (gateway/ems/online.py, docs/EMS.md)
+        ("online_power_w", "f8"), ("online_mean_gain", "f8"), ("online_start_w", "f8"),
+        ("online_stop_w", "f8"), ("online_soc_low", "f8"), ("online_soc_start", "f8"),
+        ("online_soc_stop", "f8"), ("online_soc_max", "f8"), ("online_min_on_ticks", "i8"),
+        ("online_start_slope", "i8"),
     ]
 )
 
@@ -73,6 +78,7 @@ EMS_STATE_DTYPE = np.dtype(
         ("out_p_perceived_w", "f8"), ("out_socl", "f8"), ("out_protect", "i8"), ("out_delta", "f8"),
         ("out_s_apu", "f8"), ("out_eta_dis", "f8"), ("out_eta_chg", "f8"), ("out_s_chg", "f8"),
         ("trial_w", "f8", (N_WINDOWS,)), ("trial_cost", "f8", (N_WINDOWS,)),
+        ("online_on", "i8"), ("online_on_ticks", "i8"), ("online_mean_w", "f8"),  # online strategy
     ]
 )
 
@@ -159,6 +165,9 @@ def ems_init(st_arr, pr_arr, soc_frac: float) -> None:
     st.out_delta = 0.0
     st.trial_w[:] = 0.0
     st.trial_cost[:] = 0.0
+    st.online_on = 0
+    st.online_on_ticks = 0
+    st.online_mean_w = 0.0
 
 
 @njit(cache=True)

@@ -29,10 +29,12 @@ from gateway.ems.equations import (
     update_delta,
     window_mean,
 )
+from gateway.ems.online import online_step
 from gateway.ems.strategies import (
     STRATEGY_ADAPTIVE,
     STRATEGY_ECMS,
     STRATEGY_LOAD_FOLLOWING,
+    STRATEGY_ONLINE,
     STRATEGY_STOP_START,
 )
 from gateway.ems.wear import trial_wear_cost
@@ -231,6 +233,11 @@ def ems_step(st_arr, pr_arr, pack_voltage_v: float, pack_current_a: float,
         elif pr.strategy == STRATEGY_STOP_START:
             raw = pr.ss_power_w if st.latched == 1 else 0.0
             demand = raw
+        elif pr.strategy == STRATEGY_ONLINE:
+            raw, vprot = online_step(st, pr, voc, r_dis, p_dem, soc)
+            if vprot:
+                protect |= PROT_CELL_VOLTAGE
+            demand = raw  # 0 or the set power; no rule 1 (docs/EMS.md), so no PROT_MAX_APU
         _means(st, pr, voc, r_dis, r_chg, p_bat_meas, p_apu_meas, p_dem, dt)
     if not (demand > 0.0):
         demand = 0.0
