@@ -20,8 +20,10 @@ reported, and asserted only as loosely as :data:`CADENCE_MEDIAN_TOLERANCE_MS` sa
 - ``cadence``: tick intervals of both processes from their logs, jitter p50/p99/max and tick
   lag reported; the median interval must be 100 ms within the tolerance.
 - ``no_fault_after_start``: from the gateway's first charge-depleting/-sustaining tick until
-  the plant's last frame reached it, every EMS_Status has no fault bit and CD/CS mode.
-- ``hil_vs_sil``: the plant truth at every whole second against ``run_simulation`` on the
+  the plant's last frame reached it, every EMS_Status has no fault bit and CD/CS mode, except
+  inside a measured stall (inputs or ticks late by more than the freshness timeout: a loaded
+  machine) and the recovery after it, which must end within :data:`RECOVERY_ALLOWANCE_NS`.
+- ``hil_vs_sil``: the plant truth at every whole second (up to the first stall, if any) against ``run_simulation`` on the
   same cycle within :data:`RT_SOC_TOLERANCE_FRAC` / :data:`RT_FUEL_TOLERANCE_KG`; the
   deviation from the pure lock-step is reported.
 - ``replay``: ``hil replay`` of the gateway's own log repeats the live run frame for frame.
@@ -79,6 +81,15 @@ CADENCE_MEDIAN_TOLERANCE_MS = 5.0
 # so when a tick races the plant's frames it sees the previous step's, or its demand reaches
 # the plant one step late. Measured over 65-70 s of WLTC from 40 % SoC: max |dSoC| 1.5e-6,
 # max |dfuel| 0.006 g, quiet or with two busy loops on both cores.
+# The gateway's freshness timeout (gateway.timeout_periods 3 x the 100 ms period) and the
+# time it may take to come back after fresh frames return: the mode machine's recovery
+# (mode.recovery_ticks, 10 ticks) plus three ticks of phase between the frames and the
+# ticks, and 0.5 s on top for the loaded machine's scheduling.
+ESSENTIAL_INPUTS = ("BMS_PackStatus", "APU_Status")
+FRESHNESS_TIMEOUT_NS = 3 * PERIOD_MS * 1_000_000
+RECOVERY_ALLOWANCE_NS = (10 + 3) * PERIOD_MS * 1_000_000 + 500_000_000
+# hil_vs_sil after a stall compares the run before it; at least 20 s of it.
+MIN_COMPARED_STEPS = 200
 RT_SOC_TOLERANCE_FRAC = 2e-4
 RT_FUEL_TOLERANCE_KG = 1.0e-3
 
@@ -197,7 +208,46 @@ def check_cadence(run: Run, store: Any) -> Check:
     return Check("cadence", "fail", "; ".join(problems) + f" [{detail}]") if problems else Check("cadence", "pass", detail)
 
 
+def stalls(times_ns: Sequence[int], limit_ns: int) -> list[tuple[int, int]]:
+    """The gaps (start, end) between consecutive timestamps longer than ``limit_ns``."""
+    return [(a, b) for a, b in zip(times_ns, times_ns[1:], strict=False) if b - a > limit_ns]
+
+
+def explained(t_ns: int, gaps: Sequence[tuple[int, int]], after_ns: int) -> bool:
+    """``t_ns`` lies in a gap or within ``after_ns`` of its end (the recovery that follows)."""
+    return any(a <= t_ns <= b + after_ns for a, b in gaps)
+
+
+def run_stalls(run: Run) -> list[tuple[int, int]]:
+    """Gaps longer than the freshness timeout in the gateway's received essential inputs or in
+    its own EMS_Status ticks (bus time ns, sorted): where a loaded machine stalled a process."""
+    gaps = [g for m in ESSENTIAL_INPUTS for g in stalls(
+        [f.t_ns for f in received(run.gateway_log) if f.arbitration_id == IDS[m]], FRESHNESS_TIMEOUT_NS)]
+    gaps += stalls([f.t_ns for f in own(run.gateway_log, frozenset({IDS["EMS_Status"]}))], FRESHNESS_TIMEOUT_NS)
+    return sorted(gaps)
+
+
+def steps_before(run: Run, t_ns: int) -> int | None:
+    """The last SIM_Step number the gateway received before ``t_ns`` (None: none)."""
+    last = None
+    for f in received(run.gateway_log):
+        if f.arbitration_id == IDS["SIM_Step"] and f.t_ns < t_ns:
+            d = CODEC.decode(f.arbitration_id, f.data)
+            if d.ok:
+                last = int(d.fields["step_number"])
+    return last
+
+
 def check_no_fault_after_start(run: Run) -> Check:
+    """No fault after start-up, except the reaction to inputs that really were late.
+
+    On a loaded machine a process may not run for longer than the freshness timeout; the
+    gateway must then fault (that is its job) and recover within the mode machine's
+    recovery time once fresh frames come back. So a fault tick passes only inside such a
+    measured stall (a gap in the gateway's received essential inputs, or in its own ticks,
+    longer than the freshness timeout) or within :data:`RECOVERY_ALLOWANCE_NS` after it;
+    any other fault tick fails, and the stalls are reported.
+    """
     status = [(f.t_ns, CODEC.decode(f.arbitration_id, f.data)) for f in own(run.gateway_log, frozenset({IDS["EMS_Status"]}))]
     status = [(t, d) for t, d in status if d.ok]
     inputs = [f.t_ns for f in received(run.gateway_log) if f.arbitration_id == IDS["BMS_PackStatus"]]
@@ -210,13 +260,21 @@ def check_no_fault_after_start(run: Run) -> Check:
     window = [(t, d) for t, d in status if start <= t <= end and not int(d.fields["fault_bits"]) & SHUTDOWN_BIT]
     latched0 = int(window[0][1].fields["fault_bits"]) >> 8 if window else 0
     bad = [(t, d) for t, d in window if int(d.fields["fault_bits"]) & 0xFF
-           or int(d.fields["fault_bits"]) >> 8 != latched0 or int(d.fields["ems_mode"]) not in (MODE_CD, MODE_CS)]
+           or int(d.fields["ems_mode"]) not in (MODE_CD, MODE_CS)]
+    gaps = [g for g in run_stalls(run) if g[1] >= start]
+    unexplained = [(t, d) for t, d in bad if not explained(t, gaps, RECOVERY_ALLOWANCE_NS)]
+    # a latched (sticky) fault bit that changed outside a stall is a fault too
+    unexplained += [(t, d) for t, d in window if int(d.fields["fault_bits"]) >> 8 != latched0
+                    and not explained(t, gaps, RECOVERY_ALLOWANCE_NS) and (t, d) not in unexplained]
     first_input = inputs[0]
+    longest = max((b - a for a, b in gaps), default=0)
     detail = (f"start-up {1e-9 * (start - first_input):.2f} s after the plant's first frame (grace: start-up "
-              f"mode only); {len(window)} ticks over {1e-9 * (end - start):.1f} s to the plant's last frame")
-    if bad:
-        t, d = bad[0]
-        return Check("no_fault_after_start", "fail", f"{len(bad)} ticks with a fault, first "
+              f"mode only); {len(window)} ticks over {1e-9 * (end - start):.1f} s to the plant's last frame; "
+              f"{len(gaps)} stalls > {FRESHNESS_TIMEOUT_NS / 1e6:.0f} ms (longest {longest / 1e6:.0f} ms), "
+              f"{len(bad) - len([b for b in bad if b in unexplained])} fault ticks inside them or their recovery")
+    if unexplained:
+        t, d = min(unexplained, key=lambda x: x[0])
+        return Check("no_fault_after_start", "fail", f"{len(unexplained)} ticks with a fault outside any stall, first "
                      f"{1e-9 * (t - start):.1f} s after start: mode {int(d.fields['ems_mode'])} bits "
                      f"{int(d.fields['fault_bits']):#06x} [{detail}]")
     return Check("no_fault_after_start", "pass", detail)
@@ -236,6 +294,18 @@ def check_hil_vs_sil(run: Run, store: Any) -> Check:
         return Check("hil_vs_sil", "fail", f"only {n} plant rows in the recording")
     by_step = {int(k): (float(s), float(f)) for k, s, f in zip(steps[:n], soc[:n], fuel[:n], strict=True)}
     last = max(by_step)
+    # After a stall (a loaded machine; the gateway faults, as it must) the closed loop has
+    # legitimately left the simulation's path: compare up to the step before the first one.
+    cut = ""
+    gaps = run_stalls(run)
+    if gaps:
+        before = steps_before(run, gaps[0][0])
+        if before is None or before < MIN_COMPARED_STEPS:
+            return Check("hil_vs_sil", "fail", f"a stall of {(gaps[0][1] - gaps[0][0]) / 1e6:.0f} ms at plant "
+                         f"step {before}: fewer than {MIN_COMPARED_STEPS} steps before it to compare")
+        cut = f"; compared up to step {before}, before the first stall ({len(gaps)} stalls)"
+        last = min(last, before)
+        by_step = {k: v for k, v in by_step.items() if k <= last}
     cycle, soc0 = run.info["cycle"], float(run.info["soc_start"])
     sil = run_simulation(load_cycle(cycle), load_plant_params(), make_ems_config(), "cs", soc_start_frac=soc0,
                          max_steps=last).trace
@@ -253,7 +323,7 @@ def check_hil_vs_sil(run: Run, store: Any) -> Check:
     end_soc, end_fuel = by_step[last]
     detail = (f"{cycle} from SoC {soc0}, {last} steps ({last / 10:.0f} s), {len(d_soc)} whole seconds: max |dSoC| "
               f"{ms:.2e} (<= {RT_SOC_TOLERANCE_FRAC:.0e}), max |dfuel| {1e3 * mf:.3f} g (<= "
-              f"{1e3 * RT_FUEL_TOLERANCE_KG:.1f} g); end SoC {end_soc:.5f}, fuel {1e3 * end_fuel:.2f} g; {lockstep}")
+              f"{1e3 * RT_FUEL_TOLERANCE_KG:.1f} g); end SoC {end_soc:.5f}, fuel {1e3 * end_fuel:.2f} g; {lockstep}{cut}")
     ok = ms <= RT_SOC_TOLERANCE_FRAC and mf <= RT_FUEL_TOLERANCE_KG
     return Check("hil_vs_sil", "pass" if ok else "fail", detail)
 

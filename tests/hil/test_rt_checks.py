@@ -30,19 +30,22 @@ def status(mode: int, bits: int) -> dict[str, float]:
             "chosen_window_s": 31.0, "socl_pct": 0.0, "log_fault": 0.0}
 
 
-def synthetic(n: int = 30, fault_at: int | None = None) -> rc.Run:
-    """n steps: the emulator sends at k*100 ms, the gateway ticks 40 ms later."""
+def synthetic(n: int = 30, fault_at: int | None = None, gap: tuple[int, int] = (0, 0),
+              fault_until: int | None = None) -> rc.Run:
+    """n steps: the emulator sends at k*100 ms, the gateway ticks 40 ms later. ``gap``: the
+    emulator does not run for steps [a, b) (a stalled process); faults from ``fault_at`` to
+    ``fault_until`` (exclusive; None: to the end)."""
     gw: list[RxFrame] = []
     em: list[RxFrame] = []
     for k in range(n):
         t = T0 + k * 100 * MS
-        for name, fields in emulator_step(k):
+        for name, fields in ([] if gap[0] <= k < gap[1] else emulator_step(k)):
             data = ENCODE(name, fields, k % 16)
             em.append(RxFrame(IDS[name], data, t, is_rx=False))
             gw.append(RxFrame(IDS[name], data, t + MS))
         t_tick = t + 40 * MS
         mode, bits = (0, 0x0F) if k == 0 else (2, 0)
-        if fault_at is not None and k >= fault_at:
+        if fault_at is not None and k >= fault_at and (fault_until is None or k < fault_until):
             mode, bits = 4, 0x0101
         for name, fields in (("EMS_ApuDemand", {"apu_enable": 1.0, "apu_power_demand_w": 0.0}),
                              ("EMS_Status", status(mode, bits))):
@@ -76,6 +79,19 @@ def test_a_fault_while_the_plant_runs_fails_one_after_its_last_frame_does_not() 
     late = RxFrame(IDS["EMS_Status"], ENCODE("EMS_Status", status(4, 0x010F), 0), t_after, is_rx=False)
     run.gateway_log.append(late)
     assert rc.check_no_fault_after_start(run).status == "pass"
+
+
+def test_a_fault_inside_a_measured_stall_and_its_recovery_passes_a_longer_one_fails() -> None:
+    """A loaded machine may stall the plant past the freshness timeout: the gateway must fault
+    then, and recover within the allowance once frames return (steps 10-14 missing: the
+    inputs are stale from step 13, fresh again at step 15; recovery 10 ticks)."""
+    check = rc.check_no_fault_after_start(synthetic(n=60, fault_at=13, fault_until=26, gap=(10, 15)))
+    assert check.status == "pass" and "1 stalls" in check.detail, check.detail
+    # the same fault without the stall is not explained by anything
+    assert rc.check_no_fault_after_start(synthetic(n=60, fault_at=13, fault_until=26)).status == "fail"
+    # a fault that outlasts the recovery allowance after the stall fails
+    check = rc.check_no_fault_after_start(synthetic(n=60, fault_at=13, fault_until=45, gap=(10, 15)))
+    assert check.status == "fail" and "outside any stall" in check.detail
 
 
 def test_cadence_figures() -> None:
@@ -120,3 +136,12 @@ def test_screenshot_metric_tells_a_sliver_from_a_shared_timeline(tmp_path: Path)
         extents[name] = rc.overview_extents(np.asarray(Image.open(png).convert("RGB")))
     assert all(v < 0.1 for v in extents["sliver"].values()), extents
     assert all(v >= rc.MIN_TRACE_EXTENT for v in extents["shared"].values()), extents
+
+
+def test_hil_vs_sil_is_cut_before_the_first_stall() -> None:
+    """The step the comparison stops at: the last SIM_Step the gateway saw before the stall."""
+    run = synthetic(n=60, gap=(10, 15))
+    gaps = rc.run_stalls(run)
+    assert len(gaps) == 1 and gaps[0][1] - gaps[0][0] == 600 * MS
+    assert rc.steps_before(run, gaps[0][0] + 1) == 9
+    assert rc.run_stalls(synthetic(n=60)) == []
