@@ -17,6 +17,7 @@ from dbc.busmap import (
     FIELD_DEFS,
     FIELDS,
     STEP_FIELDS,
+    WEIGHT_FIELDS,
     BusMap,
     BusMapError,
     FieldDef,
@@ -24,7 +25,7 @@ from dbc.busmap import (
     MessageMap,
     e2e_message_map,
 )
-from dbc.messages import STEP_MESSAGE
+from dbc.messages import STEP_MESSAGE, WEIGHT_MESSAGE
 from dbc.protection import CHECKSUM_KINDS, BitField, Protection, signal_bits
 from dbc.signal_spec import DbcMessage, SignalSpec, map_error, nearest_zero, signal_spec
 
@@ -44,7 +45,7 @@ class BoundMessage:
     bitrate_switch: bool
     length: int
     cycle_ms: int
-    direction: str  # "in" (to the gateway), "out" (from it) or "step" (lock-step frame)
+    direction: str  # "in" (to the gateway), "out" (from it), "step" (lock-step frame), "cmd" (weights)
     protection: Protection
     signals: tuple[SignalSpec, ...]
     protection_signals: frozenset[str]  # DBC signals the protection writes
@@ -65,9 +66,11 @@ class Binding:
     absent: frozenset[str]
 
 
-def bind(bus_map: BusMap, messages: Mapping[str, DbcMessage], step: DbcMessage) -> Binding:
+def bind(bus_map: BusMap, messages: Mapping[str, DbcMessage], step: DbcMessage,
+         command: DbcMessage | None = None) -> Binding:
     """Check ``bus_map`` against the loaded ``messages`` (``step``: our SIM_Step, used when the
-    DBCs do not define one) and resolve it. Raises BusMapError (one line)."""
+    DBCs do not define one; ``command``: our EMS_WeightCmd, likewise, None = no weight command
+    unless the DBCs define one) and resolve it. Raises BusMapError (one line)."""
     paths = ", ".join(sorted({m.path for m in messages.values()})) or "(no DBC)"
     absent = _check_coverage(bus_map, paths)
     by_message: dict[str, list[FieldMap]] = {}
@@ -91,6 +94,9 @@ def bind(bus_map: BusMap, messages: Mapping[str, DbcMessage], step: DbcMessage) 
     inbound = {n: b for n, b in bound.items() if b.direction == "in"}
     outbound = {n: b for n, b in bound.items() if b.direction == "out"}
     ordered = {**inbound, STEP_MESSAGE: step_bound, **outbound}
+    command = messages.get(WEIGHT_MESSAGE, command)
+    if command is not None:
+        ordered[WEIGHT_MESSAGE] = _bind_command(command, bus_map, messages, step_bound)
     _check_data_ids(ordered)
     _check_output_periods(outbound, bus_map)
     field_message = {fm.field: fm.message for fm in bus_map.fields}
@@ -187,6 +193,35 @@ def _bind_step(step: DbcMessage, bus_map: BusMap, messages: Mapping[str, DbcMess
 
 
 _STEP_DEF = {f: FieldDef(f, STEP_MESSAGE, "", True, True, "") for f in STEP_FIELDS.values()}
+_WEIGHT_UNITS = {"wear_weight_kg_per_pct": "kg/%", "zone_weight": "1"}
+_WEIGHT_DEF = {f: FieldDef(f, WEIGHT_MESSAGE, _WEIGHT_UNITS[f], True, False, "")
+               for f in WEIGHT_FIELDS.values()}
+
+
+def _bind_command(cmd: DbcMessage, bus_map: BusMap, messages: Mapping[str, DbcMessage],
+                  step: BoundMessage) -> BoundMessage:
+    """The section 6 weight command: ours like SIM_Step (our signal names, E2E profile 2 with
+    the DBC's E2EDataId), from the map's DBCs if one defines it, else from our DBC; its id must
+    not be one of the rig's other messages nor the lock-step frame's."""
+    where = bus_map.source
+    fms = [FieldMap(f, WEIGHT_MESSAGE, s, unit=_WEIGHT_UNITS[f], where=where) for s, f in WEIGHT_FIELDS.items()]
+    by_name = {s.name: s for s in cmd.message.signals}
+    for fm in fms:
+        if fm.signal not in by_name:
+            raise map_error(where, cmd, "missing (the weight command's)", fm.signal)
+    specs = tuple(signal_spec(cmd, by_name[fm.signal], fm, _WEIGHT_DEF[fm.field]) for fm in fms)
+    protection, protection_signals = _protection(cmd, e2e_message_map(WEIGHT_MESSAGE, where), set(WEIGHT_FIELDS))
+    key = (cmd.message.frame_id, bool(cmd.message.is_extended_frame))
+    clashes = [m for m in messages.values() if m.message.name != WEIGHT_MESSAGE
+               and (m.message.frame_id, bool(m.message.is_extended_frame)) == key]
+    if clashes or key == step.key:
+        other = clashes[0] if clashes else cmd
+        name = clashes[0].message.name if clashes else STEP_MESSAGE
+        raise BusMapError(where, other.path, f"id {key[0]:#x} is also the weight command {WEIGHT_MESSAGE}'s: define "
+                          f"{WEIGHT_MESSAGE} in the rig's DBC at a free id (dbc/README.md)", name)
+    cycle = int(cmd.message.cycle_time or 1000)
+    return BoundMessage(WEIGHT_MESSAGE, cmd.path, cmd.message, key[0], key[1], False, False,
+                        cmd.message.length, cycle, "cmd", protection, specs, frozenset(protection_signals))
 
 
 def _signal_field(msg: DbcMessage, name: str, where: str) -> BitField:

@@ -23,7 +23,8 @@ other bytes, or SAE J1850 CRC-8 over them) with an optional counter.
 
 Our own DBC is one such map (:data:`DEFAULT_BUS_MAP`), so there is one code path.
 The lock-step frame ``SIM_Step`` is not part of a map: it is our emulator's, taken from the
-map's DBCs if one defines it, else from ``dbc/lotus_414e.dbc`` (see ``dbc/binding.py``).
+map's DBCs if one defines it, else from ``dbc/lotus_414e.dbc`` (see ``dbc/binding.py``). The
+section 6 weight command ``EMS_WeightCmd`` is bound the same way (our signals, E2E profile 2).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from dbc.messages import (
     STATUS_MESSAGE,
     STEP_MESSAGE,
     VEHICLE,
+    WEIGHT_MESSAGE,
 )
 
 DEFAULT_MAP_SOURCE = "default bus map (dbc/busmap.py)"
@@ -167,6 +169,9 @@ FIELD_DEFS: dict[str, FieldDef] = {f.name: f for f in FIELDS}
 STEP_FIELDS: dict[str, str] = {"SIM_StepMode": "step_mode", "SIM_StepNumber": "step_number",
                                "SIM_StepPeriodMs": "step_period_ms"}
 """The plant clock frame's signals (our DBC) -> fields; not part of any map."""
+WEIGHT_FIELDS: dict[str, str] = {"EMS_WearWeight": "wear_weight_kg_per_pct", "EMS_ZoneWeight": "zone_weight"}
+"""The section 6 weight command's signals (our DBC) -> fields (EmsConfig's names and units:
+kg of fuel per % capacity fade, dimensionless); like SIM_Step not part of any map."""
 
 # Our unit -> {the rig's unit string: factor to ours}. Dimensionless fields (states, bit
 # fields) have unit "" and are not converted.
@@ -180,6 +185,8 @@ UNITS: dict[str, dict[str, float]] = {
     "L": {"L": 1.0, "l": 1.0, "mL": 1e-3, "ml": 1e-3},
     "s": {"s": 1.0, "ms": 1e-3},
     "ms": {"ms": 1.0, "s": 1e3},
+    "kg/%": {"kg/%": 1.0},  # the wear weight: kg of fuel per % of capacity fade
+    "1": {"1": 1.0},  # a dimensionless scaled value (the emissions-zone weight)
 }
 
 PROTECTIONS: tuple[str, ...] = ("none", "counter", "e2e_profile2", "e2e_profile5", "xor", "crc8_j1850")
@@ -258,7 +265,8 @@ _DEFAULT_SIGNALS: dict[str, dict[str, str]] = {
                      "EMS_FaultBits": "fault_bits", "EMS_ChosenWindow": "chosen_window_s",
                      "EMS_SoCL": "socl_pct"},
 }
-OUR_SIGNALS: dict[str, dict[str, str]] = {STEP_MESSAGE: STEP_FIELDS, **_DEFAULT_SIGNALS}
+OUR_SIGNALS: dict[str, dict[str, str]] = {STEP_MESSAGE: STEP_FIELDS, WEIGHT_MESSAGE: WEIGHT_FIELDS,
+                                          **_DEFAULT_SIGNALS}
 """Our DBC's messages -> {payload signal: field}, in DBC order (the lock-step frame first)."""
 
 

@@ -41,7 +41,7 @@ from dbc.busmap import (
 )
 from dbc.checks import COUNTER_MODULO, FrameError
 from dbc.frames import OutFrame
-from dbc.messages import STEP_MESSAGE
+from dbc.messages import STEP_MESSAGE, WEIGHT_MESSAGE
 from dbc.signal_spec import DbcMessage, SignalSpec
 
 __all__ = ["DATA_ID_ATTRIBUTE", "FIELD_MAP", "REQUIRED", "BusMapError", "DbcError", "Decoded",
@@ -108,7 +108,9 @@ class VehicleCodec:
         self.absent = binding.absent
         self.inbound_messages = tuple(n for n, s in self._specs.items() if s.direction == "in")
         self.output_messages = tuple(n for n, s in self._specs.items() if s.direction == "out")
-        self.monitored = (*self.inbound_messages, STEP_MESSAGE)
+        # the section 6 weight command, when bound (our DBC, or a rig DBC that defines it)
+        self.weight_message: str | None = WEIGHT_MESSAGE if WEIGHT_MESSAGE in self._specs else None
+        self.monitored = (*self.inbound_messages, STEP_MESSAGE, *((WEIGHT_MESSAGE,) if self.weight_message else ()))
         self.demand_messages = tuple(dict.fromkeys(
             binding.field_message[f] for f in ("apu_enable", "apu_power_demand_w") if f in binding.field_message))
         self.tick_period_ms = self.period_ms[self.output_messages[0]]
@@ -348,5 +350,7 @@ def load_codec(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]] |
     else:
         paths = [Path(p) for p in path]
     messages = load_dbc(paths)
-    step = messages.get(STEP_MESSAGE) or load_dbc([DEFAULT_DBC_PATH])[STEP_MESSAGE]
-    return VehicleCodec(bind(bus_map, messages, step), paths)
+    ours = load_dbc([DEFAULT_DBC_PATH]) if STEP_MESSAGE not in messages or WEIGHT_MESSAGE not in messages else {}
+    step = messages.get(STEP_MESSAGE) or ours[STEP_MESSAGE]
+    command = messages.get(WEIGHT_MESSAGE) or ours[WEIGHT_MESSAGE]
+    return VehicleCodec(bind(bus_map, messages, step, command), paths)

@@ -16,6 +16,8 @@ INBOUND = ESSENTIAL + AUXILIARY
 # the emulator's clock frame: lock-step trigger, or the real-time run's time reference
 STEP_MESSAGE = "SIM_Step"
 STEP_MODE_LOCKSTEP, STEP_MODE_REALTIME = 0, 1  # value table of SIM_StepMode
+# the section 6 weight command to the gateway (ours, like SIM_Step: not part of a bus map)
+WEIGHT_MESSAGE = "EMS_WeightCmd"
 # outbound from the gateway
 DEMAND_MESSAGE, STATUS_MESSAGE = "EMS_ApuDemand", "EMS_Status"
 

@@ -23,6 +23,11 @@ With a bus map (a rig's own DBC, dbc/busmap.py) the names above are groups of fi
 codec turns the monitor's per-message view into the per-group one (``codec.by_group``: a
 group is fresh when every rig message carrying its fields is, absent fields read their
 documented fallback) and sends each mapped output message with the output fields it carries.
+
+Section 6 weights (``gateway.weights``): each tick first picks the weights in effect -- the
+fresh ``EMS_WeightCmd`` frame's (judged by the monitor like any input), else the base ones
+(configured, or the rig's last zenoh command, :meth:`GatewayCore.on_rig_weights`) -- and sets
+them on the strategy before it steps; they go into the ``gateway/ems`` record and the counts.
 """
 
 from __future__ import annotations
@@ -49,13 +54,15 @@ from dbc.messages import (
     INBOUND,
     STEP_MESSAGE,
     STEP_MODE_REALTIME,
+    WEIGHT_MESSAGE,
     WINDOW_NONE,
 )
 from gateway.config import GatewayConfig, GatewayConfigError
-from gateway.ems.config import EmsConfig
+from gateway.ems.config import WEAR_WEIGHT_MAX_KG_PER_PCT, ZONE_WEIGHT_MAX, EmsConfig
 from gateway.ems.strategy import EmsDecision, EmsInputs, make_strategy
 from gateway.mode import Event, Mode, ModeState, output_for, update
 from gateway.records import ems_record
+from gateway.weights import WeightControl, Weights
 from runtime.ratelimit import RateLimiter
 from runtime.telemetry.publisher import NullPublisher, Publisher
 from runtime.telemetry.registry import RUN_START_FIELD
@@ -63,7 +70,7 @@ from runtime.timebase import RunTimeBase
 from vehicle.params import PlantParams
 from vehicle.units import KMH_PER_MPS
 
-MONITORED = INBOUND + (STEP_MESSAGE,)  # our own DBC's; with a bus map: ``codec.monitored``
+MONITORED = INBOUND + (STEP_MESSAGE, WEIGHT_MESSAGE)  # our own DBC's; with a bus map: ``codec.monitored``
 
 
 class FaultBit(IntFlag):
@@ -173,6 +180,8 @@ class GatewayCore:
         self._bad_pending: dict[str, int] = {}
         self._limiter = RateLimiter(round(self.config.warn_interval_s * 1e9))
         self._notices: list[tuple[str, str]] = []
+        self.weights = WeightControl(Weights(ems_config.wear_weight_kg_per_pct, ems_config.zone_weight),
+                                     self.strategy, codec.weight_message, WEAR_WEIGHT_MAX_KG_PER_PCT, ZONE_WEIGHT_MAX)
 
     def publish_config(self, clock_ns: int = 0, **extra: object) -> None:
         """Publish the resolved configuration once (stream ``gateway/config``) at shell-clock
@@ -256,6 +265,9 @@ class GatewayCore:
         self.time_base.start(t_ns)
         self._last_tick_ns = t_ns
         snap = self.monitor.snapshot(t_ns)
+        weight_notice = self.weights.select(snap.fresh, snap.fields)  # before the EMS steps
+        if weight_notice is not None:
+            self.notice(*weight_notice)
         fresh, values = self.codec.by_group(snap.fresh, snap.fields)  # per group, fallbacks filled in
         essential_ok = all(fresh[name] for name in ESSENTIAL)
         decision: EmsDecision | None = None
@@ -379,6 +391,15 @@ class GatewayCore:
         self._counters[message] = self.codec.next_counter(message, value)
         return value
 
+    # -- section 6 weights -----------------------------------------------------------------
+    def on_rig_weights(self, t_ns: int, wear_weight_kg_per_pct: float, zone_weight: float) -> bool:
+        """A rig command (zenoh) between ticks: checked again here, the new base weights from
+        the next tick on; a bad one is counted, reported (rate limited) and changes nothing."""
+        problem = self.weights.on_rig(Weights(wear_weight_kg_per_pct, zone_weight))
+        if problem is not None:
+            self.report_rejected("zenoh cmd/ems_weights out_of_range")
+        return problem is None
+
     # -- faults, notices, telemetry -------------------------------------------------------
     def _track_faults(self, bits: int) -> None:
         rising = bits & ~self._active_bits
@@ -430,7 +451,8 @@ class GatewayCore:
             trials = self.strategy.trials() if decision is not None else None
             self.publisher.publish("gateway/ems", ems_record(
                 common, inputs, decision, trials, mode.label, demand_w, self.fault_count,
-                sum(snap.accepted_counts.values()), snap.total_errors, lag_s))
+                sum(snap.accepted_counts.values()), snap.total_errors, lag_s,
+                self.weights.record()))
         except Exception:  # telemetry is not control: a failing publisher costs a record, not a tick
             self.telemetry_errors += 1
 
@@ -461,4 +483,5 @@ class GatewayCore:
             "latched_fault_bits": self._latched_bits,
             "log_failures": self.log_failures,
             "telemetry_errors": self.telemetry_errors,
+            "weights": self.weights.status(snap.accepted_counts, snap.message_error_counts),
         }

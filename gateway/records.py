@@ -16,7 +16,9 @@ from gateway.ems.strategy import EmsDecision, EmsInputs
 
 def ems_record(common: dict[str, Any], inputs: EmsInputs | None, decision: EmsDecision | None,
                trials: tuple[np.ndarray, np.ndarray] | None, mode: str, demand_w: float,
-               fault_count: int, frames_ok: int, frames_bad: int, lag_s: float) -> dict[str, Any]:
+               fault_count: int, frames_ok: int, frames_bad: int, lag_s: float,
+               weights: tuple[float, float, str] = (0.0, 0.0, "config")) -> dict[str, Any]:
+    """``weights``: the section 6 weights in effect this tick (wear kg/%, zone) and their source."""
     nan = math.nan
     if trials is not None:
         trials_w, trials_cost = trials[0].tolist(), trials[1].tolist()
@@ -50,4 +52,7 @@ def ems_record(common: dict[str, Any], inputs: EmsInputs | None, decision: EmsDe
         "frames_ok": frames_ok,
         "frames_bad": frames_bad,
         "tick_lag_s": lag_s,
+        "wear_weight_kg_per_pct": weights[0],
+        "zone_weight": weights[1],
+        "weights_source": weights[2],
     }

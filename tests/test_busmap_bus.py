@@ -194,7 +194,8 @@ def test_logs_keep_29_bit_and_fd_frames_and_replay_them(tmp_path: Path, name: st
                            log_path=log, sync_timeout_s=10.0)
     frames = list(read_log(log))
     keys = {f.key for f in frames if not f.is_error_frame}
-    assert {codec.frame_key(m) for m in codec.messages} <= keys
+    sent = [m for m in codec.messages if m != codec.weight_message]  # no one sends weights in this run
+    assert {codec.frame_key(m) for m in sent} <= keys
     for m in codec.messages:
         b = codec.bound(m)
         mine = [f for f in frames if f.key == b.key and not f.is_error_frame]

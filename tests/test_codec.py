@@ -41,7 +41,8 @@ def _fields_strategy(message: str) -> st.SearchStrategy[dict[str, float]]:
 def test_codec_tables() -> None:
     assert set(MESSAGES) == set(REQUIRED)
     assert CODEC.frame_ids["BMS_PackStatus"] == 0x110
-    assert CODEC.period_ms == dict.fromkeys(MESSAGES, 100)
+    # every frame at 100 ms but the section 6 weight command (1 s: a slow command, 3 s to stale)
+    assert CODEC.period_ms == {**dict.fromkeys(MESSAGES, 100), "EMS_WeightCmd": 1000}
     assert len(set(CODEC.data_id.values())) == len(MESSAGES)
     assert CODEC.fields_of("BMS_PackStatus") == ("pack_voltage_v", "pack_current_a", "soc_pct")
     assert CODEC.choices["apu_state"][2] == "Running"

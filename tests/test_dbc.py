@@ -21,6 +21,7 @@ EXPECTED_IDS = {
     "BMS_CellStatus": 0x111,
     "APU_Status": 0x120,
     "VCU_Vehicle": 0x130,
+    "EMS_WeightCmd": 0x140,
     "EMS_ApuDemand": 0x200,
     "EMS_Status": 0x201,
 }
@@ -30,6 +31,7 @@ EXPECTED_SENDERS = {
     "BMS_CellStatus": "BMS",
     "APU_Status": "APU",
     "VCU_Vehicle": "VCU",
+    "EMS_WeightCmd": "VCU",
     "EMS_ApuDemand": "EMS",
     "EMS_Status": "EMS",
 }
@@ -55,8 +57,9 @@ def test_strict_load_and_every_message_has_cycle_time_and_data_id(db) -> None:
         assert not msg.is_extended_frame and msg.frame_id <= 0x7FF
         assert msg.length == 8
         assert msg.senders == [EXPECTED_SENDERS[msg.name]]
-        assert msg.dbc.attributes["GenMsgCycleTime"].value == 100
-        assert msg.cycle_time == 100
+        cycle_ms = 1000 if msg.name == "EMS_WeightCmd" else 100  # a slow command, 3 s to stale
+        assert msg.dbc.attributes["GenMsgCycleTime"].value == cycle_ms
+        assert msg.cycle_time == cycle_ms
         assert 0 <= msg.dbc.attributes["E2EDataId"].value <= 255
         for sig in msg.signals:
             assert sig.byte_order == "little_endian", sig.name

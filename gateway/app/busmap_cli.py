@@ -47,7 +47,7 @@ def run_check(args: argparse.Namespace) -> int:
         b = codec.bound(name)
         kind = ("29-bit" if b.is_extended_id else "11-bit") + (" FD" + (" BRS" if b.bitrate_switch else "")
                                                              if b.is_fd else "")
-        role = {"in": "to gateway", "out": "from gateway", "step": "lock-step"}[b.direction]
+        role = {"in": "to gateway", "out": "from gateway", "step": "lock-step", "cmd": "weight command"}[b.direction]
         print(f"  {name} {b.frame_id:#x} {kind}, {b.length} bytes, {b.cycle_ms} ms, {role}, "
               f"{b.protection.describe()}")
         for s in b.signals:

@@ -127,6 +127,10 @@ GATEWAY_EMS = Stream(
         _f("frames_ok", "int", "1", f"{_G}/status", "frames ok"),
         _f("frames_bad", "int", "1", f"{_G}/status", "frames bad"),
         _f("tick_lag_s", "float", "s", f"{_G}/status", "tick lag"),
+        # section 6 weights in effect (docs/FAULTS.md rows 30-37): a recording shows each change
+        _f("wear_weight_kg_per_pct", "float", "kg/%", f"{_G}/weights", "wear weight"),
+        _f("zone_weight", "float", "1", f"{_G}/weights", "emissions-zone weight"),
+        _f("weights_source", "str", "", f"{_G}/status", "weights from (config, zenoh, bus)"),
         _f(STEP_FIELD, "int", "1", f"{_G}/status", "gateway step"),
     ),
     derived=(
