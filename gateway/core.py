@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from enum import IntFlag
 from typing import Any
@@ -266,8 +267,11 @@ class GatewayCore:
         self._last_tick_ns = t_ns
         snap = self.monitor.snapshot(t_ns)
         weight_notice = self.weights.select(snap.fresh, snap.fields)  # before the EMS steps
-        if weight_notice is not None:
-            self.notice(*weight_notice)
+        if weight_notice is not None:  # rate limited: a mad sender may change them every tick
+            level, text = weight_notice  # (every change is in the gateway/ems records anyway)
+            suppressed = self._limiter.allow(f"weights {level}", t_ns)
+            if suppressed is not None:
+                self.notice(level, text + (f" ({suppressed} earlier changes not reported)" if suppressed else ""))
         fresh, values = self.codec.by_group(snap.fresh, snap.fields)  # per group, fallbacks filled in
         essential_ok = all(fresh[name] for name in ESSENTIAL)
         decision: EmsDecision | None = None
@@ -392,10 +396,11 @@ class GatewayCore:
         return value
 
     # -- section 6 weights -----------------------------------------------------------------
-    def on_rig_weights(self, t_ns: int, wear_weight_kg_per_pct: float, zone_weight: float) -> bool:
-        """A rig command (zenoh) between ticks: checked again here, the new base weights from
-        the next tick on; a bad one is counted, reported (rate limited) and changes nothing."""
-        problem = self.weights.on_rig(Weights(wear_weight_kg_per_pct, zone_weight))
+    def on_rig_weights(self, t_ns: int, command: Mapping[str, float]) -> bool:
+        """A rig command (zenoh, ``runtime.telemetry.commands``) between ticks: checked again
+        here, the new base weights from the next tick on; a bad one is counted, reported (rate
+        limited) and changes nothing."""
+        problem = self.weights.on_rig(command)
         if problem is not None:
             self.report_rejected("zenoh cmd/ems_weights out_of_range")
         return problem is None
@@ -435,9 +440,10 @@ class GatewayCore:
             return {"sim_time_s": 0.0, "t_ns": bus_ns, RUN_START_FIELD: bus_ns}
         return {"sim_time_s": tb.sim_time_s(t_ns), "t_ns": bus_ns, RUN_START_FIELD: tb.run_start_ns}
 
-    def report_rejected(self, label: str) -> None:
-        """Count one rejected frame under ``label`` for the next (rate-limited) report."""
-        self._bad_pending[label] = self._bad_pending.get(label, 0) + 1
+    def report_rejected(self, label: str, count: int = 1) -> None:
+        """Count ``count`` rejected frames (or samples) under ``label`` for the next
+        (rate-limited) report."""
+        self._bad_pending[label] = self._bad_pending.get(label, 0) + count
 
     def _publish(self, t_ns: int, clock_ns: int, lag_s: float, snap: InputSnapshot,
                  inputs: EmsInputs | None, decision: EmsDecision | None, mode: Mode,

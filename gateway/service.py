@@ -34,6 +34,7 @@ from gateway.sync import SyncSequencer
 from runtime.clock import Clock, Ratekeeper
 from runtime.ratelimit import RateLimiter
 from runtime.signals import PROCESS_STOP
+from runtime.telemetry.commands import WEIGHTS_COMMAND, CommandInbox
 
 _log = logging.getLogger("hil.gateway")
 _LEVELS = {"INFO": logging.INFO, "WARN": logging.WARNING, "ERROR": logging.ERROR}
@@ -42,13 +43,15 @@ LAG_SAMPLES = 65536  # ring of recent tick lags kept for statistics
 
 class GatewayService:
     def __init__(self, core: GatewayCore, port: Port, clock: Clock, *, sync: bool,
-                 poll_s: float = 0.1, on_tick: Callable[[TickOutput], None] | None = None) -> None:
+                 poll_s: float = 0.1, on_tick: Callable[[TickOutput], None] | None = None,
+                 commands: CommandInbox | None = None) -> None:
         self.core = core
         self.port = port
         self.clock = clock
         self.sync = sync
         self.poll_s = poll_s
         self.on_tick = on_tick
+        self.commands = commands  # the rig's zenoh weight commands, taken between ticks
         self.stop_event = threading.Event()
         self.sequencer = SyncSequencer(core) if sync else None
         self.period_ns = core.period_ms * 1_000_000
@@ -91,6 +94,7 @@ class GatewayService:
                 now_ns = self.clock.now_ns()
                 self._check_bus(now_ns)
                 self._check_log(now_ns)
+                self._take_commands(now_ns)
                 if rx is None:
                     continue
                 out = self.sequencer.feed(rx)
@@ -119,6 +123,7 @@ class GatewayService:
                     self.core.on_frame(rx.t_ns, rx)
                 self._check_bus(t_ns)
                 self._check_log(t_ns)
+                self._take_commands(t_ns)
                 out = self.core.tick(t_ns, lag_s)
             except Exception as exc:  # the core must not raise; if it does, go safe
                 self._internal_error(exc)
@@ -151,6 +156,15 @@ class GatewayService:
         failures = getattr(self.port, "log_failures", 0)
         if failures > self.core.log_failures:
             self.core.on_log_failures(t_ns, failures, getattr(self.port, "log_error", ""))
+
+    def _take_commands(self, t_ns: int) -> None:
+        if self.commands is None:
+            return
+        command, rejects = self.commands.take()
+        for reason, n in rejects.items():
+            self.core.report_rejected(f"zenoh {WEIGHTS_COMMAND} {reason}", n)
+        if command is not None:
+            self.core.on_rig_weights(t_ns, command)
 
     def _send(self, frame: OutFrame, stamp_ns: int | None = None) -> bool:
         try:

@@ -105,9 +105,14 @@ class WeightControl:
         self.rig_accepted = 0
         self.rig_rejected = 0
 
-    def on_rig(self, weights: Weights) -> str | None:
-        """A rig command: None if taken as the new base weights, else why not (counted)."""
-        problem = weights_problem(weights, self.wear_max, self.zone_max)
+    def on_rig(self, command: Mapping[str, float]) -> str | None:
+        """A rig command (either weight or both; a missing one stays as it is): None if taken
+        as the new base weights, else why not (counted)."""
+        base = self.selector.base
+        unknown = sorted(set(command) - {"wear_weight_kg_per_pct", "zone_weight"})
+        weights = Weights(command.get("wear_weight_kg_per_pct", base.wear_weight_kg_per_pct),
+                          command.get("zone_weight", base.zone_weight))
+        problem = f"unknown keys {unknown}" if unknown else weights_problem(weights, self.wear_max, self.zone_max)
         if problem is not None:
             self.rig_rejected += 1
             return problem

@@ -47,6 +47,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "gateway.app.config_cli",  # config show, config default
     "gateway.app.sweep_cli",  # sweep
     "gateway.app.busmap_cli",  # bus-map check, template, show
+    "gateway.app.weights_cli",  # weights
 )
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130

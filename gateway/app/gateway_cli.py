@@ -21,11 +21,20 @@ class StartupError(ValueError):
     """Configuration or DBC problem found at start-up (one line)."""
 
 
-def make_publisher(args: argparse.Namespace, role: str, status: Any = None) -> Any:
+def make_publisher(args: argparse.Namespace, role: str, status: Any = None, commands: Any = None) -> Any:
     """Telemetry publisher for ``role`` ('gateway' or 'emulator') on ``args.rig``."""
     from gateway.app.telemetry_wiring import make_publisher as wired
 
-    return wired(args, role, status)
+    return wired(args, role, status, commands)
+
+
+def weight_inbox() -> Any:
+    """The inbox of the rig's zenoh weight commands, checked against EmsConfig's ranges."""
+    from gateway.ems.config import WEAR_WEIGHT_MAX_KG_PER_PCT, ZONE_WEIGHT_MAX
+    from runtime.telemetry.commands import CommandInbox
+
+    return CommandInbox({"wear_weight_kg_per_pct": (0.0, WEAR_WEIGHT_MAX_KG_PER_PCT),
+                         "zone_weight": (0.0, ZONE_WEIGHT_MAX)})
 
 
 def add_common(p: argparse.ArgumentParser, *, strategy: bool = True) -> None:
@@ -176,14 +185,16 @@ def run_gateway(args: argparse.Namespace) -> int:
     rt_note = apply_realtime_settings(realtime)  # before any thread: they inherit the policy
     clock = MonotonicClock()
     status = StatusBox("gateway")
-    publisher = make_publisher(args, "gateway", status)
+    commands = weight_inbox()
+    publisher = make_publisher(args, "gateway", status, commands)
     try:
         core = GatewayCore(codec, ems, plant, replace(config.gateway, epoch_offset_ns=clock.epoch_offset_ns),
                            publisher)
         port = BusPort(settings, clock, **bus_ports_ids(codec, "gateway"), log_path=args.log, name="gateway")
-        service = GatewayService(core, port, clock, sync=args.sync)
+        service = GatewayService(core, port, clock, sync=args.sync, commands=commands)
         status.source = lambda: {"counts": core.counts(), "config": core.resolved_config,
-                                 "bus": port.stats(), "service": _service_status(service)}
+                                 "bus": port.stats(), "service": _service_status(service),
+                                 "rig_commands": commands.counts()}
         with port, stop_on_signals(service.request_stop):
             core.publish_config(clock.now_ns(), rig=args.rig, bus=port.describe(), sync=args.sync,
                                 log=args.log, realtime=rt_note, bus_map=codec.bus_map.source)

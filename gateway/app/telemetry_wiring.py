@@ -55,14 +55,16 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def make_publisher(args: argparse.Namespace, role: str, status: StatusBox | None = None) -> Any:
-    """The publisher for ``role`` on ``args.rig``; NullPublisher with ``--telemetry off``."""
+def make_publisher(args: argparse.Namespace, role: str, status: StatusBox | None = None,
+                   commands: Any = None) -> Any:
+    """The publisher for ``role`` on ``args.rig``; NullPublisher with ``--telemetry off``.
+    ``commands``: a ``runtime.telemetry.commands.CommandInbox`` for the rig's commands."""
     from runtime.telemetry.publisher import NullPublisher, ZenohPublisher
     from runtime.telemetry.settings import settings_from_args
 
     if getattr(args, "telemetry", "zenoh") == "off":
         return NullPublisher()
-    return ZenohPublisher(args.rig, settings_from_args(args), process=role, status=status)
+    return ZenohPublisher(args.rig, settings_from_args(args), process=role, status=status, commands=commands)
 
 
 def free_loopback_port() -> int:

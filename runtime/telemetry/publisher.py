@@ -3,8 +3,9 @@
 ``publish(stream, record)`` only snapshots the record and appends it to a bounded queue
 (a few microseconds); a worker thread encodes it (``codec``) and sends it. When the queue is
 full the record is dropped and counted. Nothing here raises into the caller after
-construction, and nothing received over zenoh reaches the caller: the status queryable
-is read-only.
+construction, and nothing received over zenoh reaches the caller but the rig's commands,
+checked sample by sample in ``runtime.telemetry.commands`` and taken between ticks: the
+status queryable is read-only.
 
 Implementations: ``NullPublisher`` (counts and forgets), ``ListPublisher`` (keeps records in
 memory, for tests and the in-process demo), ``ZenohPublisher`` (zenoh, see its docstring).
@@ -22,6 +23,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 from runtime.telemetry import codec
+from runtime.telemetry.commands import CommandInbox, command_key
 from runtime.telemetry.registry import key_for, liveliness_key, status_key
 from runtime.telemetry.settings import ZenohSettings, describe, open_session, zenoh_config
 
@@ -254,7 +256,9 @@ class ZenohPublisher(QueuedPublisher):
       record everything (and size ``queue_size`` or ``flush()`` now and then);
     - a liveliness token ``hil/<rig>/alive/<process>`` for as long as the session lives;
     - a read-only queryable ``hil/<rig>/<process>/status`` answering JSON:
-      ``{"rig", "process", "stats", "zenoh": {resolved keys}, **status()}``.
+      ``{"rig", "process", "stats", "zenoh": {resolved keys}, **status()}``;
+    - with ``commands``, a subscriber on ``hil/<rig>/cmd/ems_weights`` handing every sample's
+      bytes to that inbox, which checks them (the caller takes the good ones between ticks).
 
     A bad config file or endpoint raises TelemetryConfigError here, at start-up; zenoh
     missing or the session failing to open only makes ``stats["state"] == "down"``.
@@ -262,13 +266,18 @@ class ZenohPublisher(QueuedPublisher):
 
     def __init__(self, rig: str, zenoh_settings: ZenohSettings | None = None, process: str = "gateway",
                  status: StatusFn | None = None, queue_size: int = 4096, retry_s: float = 5.0,
-                 environ: Mapping[str, str] | None = None, congestion: str = "drop") -> None:
+                 environ: Mapping[str, str] | None = None, congestion: str = "drop",
+                 commands: CommandInbox | None = None) -> None:
         if congestion not in ("drop", "block"):
             raise ValueError(f"congestion {congestion!r}: expected 'drop' or 'block'")
         self.congestion = congestion
         self.rig = rig
         self.process = process
         self._status_fn = status
+        self._commands = commands
+        self._command_key = command_key(rig)
+        self._command_sub: Any = None
+        self.command_errors = 0  # samples whose payload could not even be read
         key_for(rig, "x")  # validates rig; raises ValueError at start-up
         self._token_key = liveliness_key(rig, process)
         self._status_key = status_key(rig, process)
@@ -292,6 +301,16 @@ class ZenohPublisher(QueuedPublisher):
         self._session = open_session(self._config)  # its error text (stats["last_error"]) without Rust paths
         self._token = self._session.liveliness().declare_token(self._token_key)
         self._queryable = self._session.declare_queryable(self._status_key, self._answer_status)
+        if self._commands is not None:
+            self._command_sub = self._session.declare_subscriber(self._command_key, self._on_command)
+
+    def _on_command(self, sample: Any) -> None:
+        inbox = self._commands
+        try:
+            if inbox is not None:
+                inbox.offer(sample.payload.to_bytes())
+        except Exception:  # zenoh's callback thread must never see an exception of ours
+            self.command_errors += 1  # written by zenoh's thread only
 
     def _answer_status(self, query: Any) -> None:
         try:
@@ -323,7 +342,7 @@ class ZenohPublisher(QueuedPublisher):
     def _shutdown(self) -> None:
         if self._session is None:
             return
-        for obj in (*self._pubs.values(), self._queryable, self._token):
+        for obj in (*self._pubs.values(), self._queryable, self._command_sub, self._token):
             try:
                 if obj is not None:
                     obj.undeclare()
