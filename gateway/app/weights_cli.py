@@ -62,12 +62,21 @@ def run_weights(args: argparse.Namespace) -> int:
             raise StartupError(f"no gateway of rig {args.rig!r} answered on hil/{args.rig}/gateway/status "
                                f"within {args.timeout_s:g} s: nothing sent")
         taken = _accepted(before)
-        session.put(command_key(args.rig), payload)
+        publisher = session.declare_publisher(command_key(args.rig))
         deadline = time.monotonic() + args.timeout_s
         after = before
+        next_put = 0.0
         while _accepted(after) <= taken and time.monotonic() < deadline:
+            # zenoh drops a put no subscriber is known for yet, and the gateway's may be declared
+            # after its status answered: wait for a match, then repeat until it confirms (the
+            # command sets values, so a repeat is harmless)
+            matching = getattr(publisher.matching_status, "matching", False)  # 1.10's stub says bool
+            if matching and time.monotonic() >= next_put:
+                publisher.put(payload)
+                next_put = time.monotonic() + 1.0
             time.sleep(0.05)
             after = _gateway_status(query_status, args.rig, session, 0.5) or after
+        publisher.undeclare()
     finally:
         session.close()
     if _accepted(after) <= taken:
