@@ -5,6 +5,7 @@ one test per row of docs/FAULTS.md (rows 30-37). Time is passed in (ns); no bus,
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -13,12 +14,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_gateway_core import NOMINAL
 
+from dbc import DEFAULT_DBC_PATH
+from dbc.codec import BusMapError, DbcError, load_codec
 from dbc.frames import OutFrame, RxFrame
 from dbc.messages import INBOUND, WEIGHT_MESSAGE
 from gateway.app.lockstep import RunSpec, make_cores
 from gateway.core import GatewayCore, TickOutput
 from gateway.ems.config import make_ems_config
 from gateway.service import GatewayService
+from runtime.busmap_file import read_bus_map
 from runtime.clock import SimClock
 from runtime.telemetry.publisher import ListPublisher
 from runtime.telemetry.registry import GATEWAY_EMS
@@ -89,7 +93,7 @@ def test_row30_a_valid_command_acts_from_the_next_tick_and_is_recorded() -> None
 
 @pytest.mark.parametrize(("variant", "reason"), [
     ("zone_out_of_range", "out_of_range"), ("wear_out_of_range", "out_of_range"),
-    ("bad_crc", "bad_crc"), ("short", "bad_length"), ("raw_all_ones", "out_of_range")])
+    ("bad_crc", "bad_crc"), ("short", "bad_length"), ("raw_all_ones", "out_of_range"), ("masquerade", "bad_crc")])
 def test_rows31_32_a_bad_frame_changes_nothing_and_is_counted(variant: str, reason: str) -> None:
     c, pub = core(zone_weight=0.5)
 
@@ -99,6 +103,8 @@ def test_rows31_32_a_bad_frame_changes_nothing_and_is_counted(variant: str, reas
             "wear_out_of_range": lambda: weight_frame({**ZONE3, "wear_weight_kg_per_pct": 1000.04}, k % 16, raw=True),
             "bad_crc": lambda: weight_frame(ZONE3, k % 16, crc=(weight_frame(ZONE3, k % 16).data[0] ^ 0x55)),
             "short": lambda: RxFrame(WEIGHT_ID, weight_frame(ZONE3, k % 16).data[:6]),
+            # another message's frame under the weight command's id: its data id differs
+            "masquerade": lambda: RxFrame(WEIGHT_ID, CODEC.encode("VCU_Vehicle", NOMINAL["VCU_Vehicle"], k % 16)),
             "raw_all_ones": lambda: weight_frame({"wear_weight_kg_per_pct": 1310.7, "zone_weight": 655.35}, k % 16,
                                                  raw=True),
         }[variant]()
@@ -250,3 +256,35 @@ def test_arbitrary_weight_payloads_never_raise_and_only_accepted_frames_act(payl
             assert c.strategy.weights() == (accepted if fresh else (0.0, 0.0))
     for wear, zone, _ in weights_of(pub):
         assert 0.0 <= wear <= 1000.0 and 0.0 <= zone <= 100.0
+
+
+def _rig_map(tmp_path: Path, weight_id: int, rename: str = "") -> Path:
+    """The genset example's map with our DBC copied, its EMS_WeightCmd moved to ``weight_id``
+    (and renamed to ``rename``: then the rig's DBC has no weight command of its own)."""
+    examples = DEFAULT_DBC_PATH.parent / "examples"
+    ours = DEFAULT_DBC_PATH.read_text().replace("BO_ 320 ", f"BO_ {weight_id} ").replace("SG_ 320 ", f"SG_ {weight_id} ")
+    (tmp_path / "ours.dbc").write_text(ours.replace("EMS_WeightCmd", rename) if rename else ours)
+    text = (examples / "genset_apu.busmap.toml").read_text()
+    text = text.replace('dbc = ["genset_apu.dbc", "../lotus_414e.dbc"]',
+                        f'dbc = ["{examples / "genset_apu.dbc"}", "{tmp_path / "ours.dbc"}"]')
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_rig_dbc_may_carry_the_weight_command_at_its_own_id(tmp_path: Path) -> None:
+    codec = load_codec(bus_map=read_bus_map(_rig_map(tmp_path, 0x3F0)))
+    assert codec.frame_key(WEIGHT_MESSAGE) == (0x3F0, False) and WEIGHT_MESSAGE in codec.monitored
+    c = GatewayCore(codec, make_ems_config(), PLANT)
+    c.on_frame(0, RxFrame(0x3F0, codec.encode(WEIGHT_MESSAGE, ZONE3, 0)))
+    c.tick(0)
+    assert c.strategy.weights() == (0.0, 3.0)
+
+
+def test_a_weight_command_id_taken_by_a_rig_message_is_one_line(tmp_path: Path) -> None:
+    # a rig DBC without EMS_WeightCmd: ours at 0x140 is bound, and a rig message sits there
+    with pytest.raises(BusMapError, match="message RIG_Other: id 0x140 is also the weight command EMS_WeightCmd's: "
+                       "define EMS_WeightCmd in the rig's DBC at a free id"):
+        load_codec(bus_map=read_bus_map(_rig_map(tmp_path, 0x140, rename="RIG_Other")))
+    with pytest.raises(DbcError, match="id 0x3a0 is also GEN_Status's"):  # two DBCs of one bus
+        load_codec(bus_map=read_bus_map(_rig_map(tmp_path, 0x3A0)))
