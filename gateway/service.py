@@ -13,7 +13,9 @@ Control first: nothing but the core's own tick decides whether a tick happens. A
 escaping the core is counted, logged (rate limited), answered with the safe demand, and the
 loop goes on; a send, a notice or the ``on_tick`` callback that raises is counted and
 logged, never propagated; the CAN log is written by its own thread (runtime/canlog.py) and
-its failures only latch ``EMS_LogFault`` and an event. Units: ns, s.
+its failures only latch ``EMS_LogFault`` and an event. The rig's zenoh weight commands
+(``commands``, runtime/telemetry/commands.py) are taken between ticks, never inside one.
+Units: ns, s.
 """
 
 from __future__ import annotations

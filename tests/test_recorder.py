@@ -53,6 +53,8 @@ def ems_record(i: int) -> dict:
         "socl_frac": 0.45, "mode": "CD" if i < 300 else "CS",
         "protections": "" if i % 200 < 150 else "cell_voltage_low", "fault_count": i // 100,
         "frames_ok": 3 * i, "frames_bad": i // 250, "tick_lag_s": 1e-4 * (i % 3),
+        "wear_weight_kg_per_pct": 0.0 if i < 200 else 12.5, "zone_weight": 0.0 if i < 250 else 3.0,
+        "weights_source": "config" if i < 200 else "bus",
     }
 
 

@@ -155,7 +155,7 @@ def test_ten_hours_without_growth() -> None:
     assert summary["internal_errors"] == 0 and summary["lag_max_s"] == 0.0
     # bounded state: the lag ring is full, nothing else accumulates
     assert len(service.lags_s) == service.lags_s.maxlen
-    assert not core._bad_pending and len(core.monitor.timeout_ns) == 5
+    assert not core._bad_pending and len(core.monitor.timeout_ns) == 6  # 4 inputs, SIM_Step, EMS_WeightCmd
     assert len(codec._memo) <= 4 * RECORDED_STEPS
     assert publisher.last["gateway/ems"]["frames_ok"] == 4 * TICKS
     # Live Python objects are counted exactly (single-threaded loop, gc.collect() first). RSS

@@ -159,3 +159,37 @@ def test_hil_weights_reaches_a_gateway_process_and_poisoned_samples_are_dropped(
     assert gateway.returncode == 0, err
     assert "weights now wear 0 kg/%, zone 3 (from zenoh)" in err
     assert "zenoh cmd/ems_weights not_json" in err  # the rate-limited report of the poison
+
+
+class _Sample:
+    def __init__(self, data: bytes, size: int | None = None) -> None:
+        self.data, self.size = data, len(data) if size is None else size
+
+    def __len__(self) -> int:
+        return self.size
+
+    def to_bytes(self) -> bytes:
+        if self.size > MAX_COMMAND_BYTES:
+            raise AssertionError("a huge sample must not be copied")
+        return self.data
+
+
+def test_take_drains_at_most_a_ring_of_samples_and_never_copies_a_huge_one() -> None:
+    from runtime.telemetry.commands import RING_SAMPLES
+
+    queue = [_Sample(b'{"zone_weight": 1}'), _Sample(b"", size=50_000_000), _Sample(b'{"zone_weight": 2}')]
+    queue += [_Sample(b"{") for _ in range(RING_SAMPLES)]
+    inbox = weight_inbox()
+    inbox.attach(lambda: queue.pop(0) if queue else None)
+    command, rejects = inbox.take()
+    assert command == {"zone_weight": 2.0}
+    assert rejects == {"too_large": 1, "not_json": RING_SAMPLES - 3}
+    assert inbox.take() == (None, {"not_json": 3})  # the rest at the next tick
+
+    def broken() -> None:
+        raise RuntimeError("subscriber undeclared")
+
+    inbox.attach(broken)
+    assert inbox.take() == (None, {"internal": 1})
+    inbox.attach(None)
+    assert inbox.take() == (None, {})

@@ -222,6 +222,10 @@ def format_gateway_summary(summary: dict[str, Any], bus: dict[str, Any], realtim
     else:
         sync = summary["sync"]
         text += f"; lock-step steps rejected {sync['steps_rejected']}, resyncs {sync['resyncs']}"
+    weights = c.get("weights", {})
+    if weights.get("changes") or weights.get("source", "config") != "config":
+        text += (f"; weights wear {weights['wear_weight_kg_per_pct']:g} kg/%, zone {weights['zone_weight']:g} "
+                 f"from {weights['source']} ({weights['changes']} changes)")
     shed = sum(summary["shed"].values())
     if shed:
         text += f"; flood: {shed} frames shed {summary['shed']} (max {summary['max_frames_in_tick']} in a tick)"

@@ -1,11 +1,12 @@
 """Commands to a gateway over zenoh: ``hil/<rig>/cmd/ems_weights``, the rig's section 6 weights.
 
 Any local peer can put on ``hil/**`` (docs/TELEMETRY.md, Untrusted samples), so every sample
-is untrusted. :class:`CommandInbox` takes samples on zenoh's thread, checks each, keeps the
-newest good one and counts the rest by reason; the gateway loop ``take()``s it between ticks
-(a lock held for a few assignments, never across a tick). Nothing here raises into zenoh's
-callback (a bug is counted as ``internal``). No zenoh import: ``runtime.telemetry.publisher``
-declares the subscriber and hands the payload bytes over.
+is untrusted. The publisher declares the subscriber with a ring channel (the newest
+:data:`RING_SAMPLES` samples, oldest dropped by zenoh: no Python callback runs on zenoh's
+threads, which could abort the process at interpreter exit) and attaches its non-blocking
+poll to a :class:`CommandInbox`. The gateway loop calls ``take()`` between ticks: it drains at
+most ``RING_SAMPLES`` samples, checks each, keeps the newest good command and counts the rest
+by reason. Nothing here raises (a bug is counted as ``internal``). No zenoh import.
 
 Accepted payload: at most :data:`MAX_COMMAND_BYTES` of UTF-8 JSON, one object whose keys
 are a non-empty subset of the limits given (for the weights: ``wear_weight_kg_per_pct`` kg of
@@ -19,13 +20,14 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 from runtime.telemetry.registry import KEY_ROOT, check_rig
 
 WEIGHTS_COMMAND = "cmd/ems_weights"
 MAX_COMMAND_BYTES = 512  # a genuine command is ~60 bytes
+RING_SAMPLES = 16  # samples kept between two takes (one tick): a flood keeps only the newest
 REASONS = (
     "too_large",     # more than MAX_COMMAND_BYTES
     "not_json",      # not UTF-8 JSON (nesting too deep included)
@@ -73,11 +75,24 @@ def parse_command(payload: bytes, limits: Mapping[str, tuple[float, float]]) -> 
     return out
 
 
+class Payload(Protocol):
+    """What a received sample's payload offers (zenoh's ZBytes): its size before any copy."""
+
+    def __len__(self) -> int: ...
+
+    def to_bytes(self) -> bytes: ...
+
+
+Poll = Callable[[], Payload | None]
+
+
 class CommandInbox:
-    """The newest good command and the count of rejects, between zenoh's thread and the loop."""
+    """The newest good command and the count of rejects; ``offer`` may be called from any
+    thread, ``take`` drains the attached poll (the loop's thread, between ticks)."""
 
     def __init__(self, limits: Mapping[str, tuple[float, float]]) -> None:
         self.limits = dict(limits)
+        self._poll: Poll | None = None
         self._lock = threading.Lock()
         self._latest: dict[str, float] | None = None
         self._new_rejects: dict[str, int] = {}
@@ -85,7 +100,7 @@ class CommandInbox:
         self.rejected: dict[str, int] = dict.fromkeys(REASONS, 0)
 
     def offer(self, payload: bytes) -> str | None:
-        """Check one sample (zenoh's thread); None if taken, else the reason. Never raises."""
+        """Check one sample (any thread); None if taken, else the reason. Never raises."""
         try:
             command = parse_command(bytes(payload), self.limits)
             reason = None
@@ -104,8 +119,30 @@ class CommandInbox:
                 self._new_rejects[reason] = self._new_rejects.get(reason, 0) + 1
         return reason
 
+    def attach(self, poll: Poll | None) -> None:
+        """The subscriber's non-blocking receive (None: detached, e.g. the session closed)."""
+        self._poll = poll
+
+    def _drain(self) -> None:
+        poll = self._poll
+        for _ in range(RING_SAMPLES if poll is not None else 0):
+            try:
+                payload = poll() if poll is not None else None
+                if payload is None:
+                    return
+                size = len(payload)  # judged before copying: a huge sample is never copied
+                data = payload.to_bytes() if size <= MAX_COMMAND_BYTES else b" " * (MAX_COMMAND_BYTES + 1)
+            except Exception:  # a closed subscriber, a broken sample: counted, the loop goes on
+                with self._lock:
+                    self.rejected["internal"] += 1
+                    self._new_rejects["internal"] = self._new_rejects.get("internal", 0) + 1
+                return
+            self.offer(data)
+
     def take(self) -> tuple[dict[str, float] | None, dict[str, int]]:
-        """(the command received since the last take, or None; rejects since then by reason)."""
+        """Drain the attached poll, then (the command received since the last take, or None;
+        rejects since then by reason). Never raises."""
+        self._drain()
         with self._lock:
             command, self._latest = self._latest, None
             rejects, self._new_rejects = self._new_rejects, {}

@@ -23,7 +23,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 from runtime.telemetry import codec
-from runtime.telemetry.commands import CommandInbox, command_key
+from runtime.telemetry.commands import RING_SAMPLES, CommandInbox, Payload, command_key
 from runtime.telemetry.registry import key_for, liveliness_key, status_key
 from runtime.telemetry.settings import ZenohSettings, describe, open_session, zenoh_config
 
@@ -257,8 +257,9 @@ class ZenohPublisher(QueuedPublisher):
     - a liveliness token ``hil/<rig>/alive/<process>`` for as long as the session lives;
     - a read-only queryable ``hil/<rig>/<process>/status`` answering JSON:
       ``{"rig", "process", "stats", "zenoh": {resolved keys}, **status()}``;
-    - with ``commands``, a subscriber on ``hil/<rig>/cmd/ems_weights`` handing every sample's
-      bytes to that inbox, which checks them (the caller takes the good ones between ticks).
+    - with ``commands``, a subscriber on ``hil/<rig>/cmd/ems_weights`` into a ring channel
+      (no callback of ours on zenoh's threads), polled by that inbox when the caller takes
+      the checked commands between ticks.
 
     A bad config file or endpoint raises TelemetryConfigError here, at start-up; zenoh
     missing or the session failing to open only makes ``stats["state"] == "down"``.
@@ -277,7 +278,6 @@ class ZenohPublisher(QueuedPublisher):
         self._commands = commands
         self._command_key = command_key(rig)
         self._command_sub: Any = None
-        self.command_errors = 0  # samples whose payload could not even be read
         key_for(rig, "x")  # validates rig; raises ValueError at start-up
         self._token_key = liveliness_key(rig, process)
         self._status_key = status_key(rig, process)
@@ -302,15 +302,15 @@ class ZenohPublisher(QueuedPublisher):
         self._token = self._session.liveliness().declare_token(self._token_key)
         self._queryable = self._session.declare_queryable(self._status_key, self._answer_status)
         if self._commands is not None:
-            self._command_sub = self._session.declare_subscriber(self._command_key, self._on_command)
+            self._command_sub = self._session.declare_subscriber(
+                self._command_key, zenoh.handlers.RingChannel(RING_SAMPLES))
+            self._commands.attach(self._poll_command)
 
-    def _on_command(self, sample: Any) -> None:
-        inbox = self._commands
-        try:
-            if inbox is not None:
-                inbox.offer(sample.payload.to_bytes())
-        except Exception:  # zenoh's callback thread must never see an exception of ours
-            self.command_errors += 1  # written by zenoh's thread only
+    def _poll_command(self) -> Payload | None:
+        """The next command sample's payload, without blocking (the caller's thread)."""
+        sub = self._command_sub
+        sample = sub.try_recv() if sub is not None else None
+        return sample.payload if sample is not None else None
 
     def _answer_status(self, query: Any) -> None:
         try:
@@ -342,6 +342,8 @@ class ZenohPublisher(QueuedPublisher):
     def _shutdown(self) -> None:
         if self._session is None:
             return
+        if self._commands is not None:
+            self._commands.attach(None)
         for obj in (*self._pubs.values(), self._queryable, self._command_sub, self._token):
             try:
                 if obj is not None:
