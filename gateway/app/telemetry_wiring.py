@@ -60,14 +60,16 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
-def make_publisher(telemetry: TelemetrySettings, role: str, status: StatusBox | None = None) -> Any:
+def make_publisher(telemetry: TelemetrySettings, role: str, status: StatusBox | None = None,
+                   commands: Any = None) -> Any:
     """The publisher for ``role`` by the resolved ``[telemetry]`` section (its flags included);
-    NullPublisher with ``telemetry.publish = "off"`` (``--telemetry off``)."""
+    NullPublisher with ``telemetry.publish = "off"`` (``--telemetry off``). ``commands``: a
+    ``runtime.telemetry.commands.CommandInbox`` for the rig's commands."""
     from runtime.telemetry.publisher import NullPublisher, ZenohPublisher
 
     if telemetry.publish == "off":
         return NullPublisher()
-    return ZenohPublisher(telemetry.rig_name(), telemetry.zenoh(), process=role, status=status)
+    return ZenohPublisher(telemetry.rig_name(), telemetry.zenoh(), process=role, status=status, commands=commands)
 
 
 def free_loopback_port() -> int:
