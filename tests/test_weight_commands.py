@@ -193,3 +193,14 @@ def test_take_drains_at_most_a_ring_of_samples_and_never_copies_a_huge_one() -> 
     assert inbox.take() == (None, {"internal": 1})
     inbox.attach(None)
     assert inbox.take() == (None, {})
+
+
+def test_hil_weights_without_rig_uses_the_gateways_default_rig(monkeypatch, capsys) -> None:
+    """No --rig: the same default as hil gateway ($HIL_RIG), named in the one-line error."""
+    from gateway.app.cli import main
+
+    rig = f"wt-{uuid.uuid4().hex[:8]}"
+    monkeypatch.setenv("HIL_RIG", rig)
+    code = main(["weights", "--zone", "1", "--timeout-s", "0.3", "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"rig '{rig}'" in err and "nothing sent" in err

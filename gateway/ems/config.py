@@ -67,7 +67,7 @@ class EmsConfig:
     ecms_soc_target_frac: float = setting(0.40, lo=0.0, hi=1.0, unit="fraction", doc="ECMS SoC target")
     ecms_soc_gain: float = setting(20.0, lo=0.0, hi=1000.0, doc="ECMS SoC feedback gain")
     # Section 6 weights (docs/EMS.md): 0 is exactly the paper's cost; the gateway may change
-    # both during a journey (EMS_Weights frame or zenoh, docs/FAULTS.md).
+    # both during a journey (EMS_WeightCmd frame or zenoh, docs/FAULTS.md).
     wear_weight_kg_per_pct: float = setting(
         0.0, lo=0.0, hi=WEAR_WEIGHT_MAX_KG_PER_PCT, unit="kg/%",
         doc="[paper] 6: battery-wear weight, kg of fuel per % of capacity fade a trial would cause")
