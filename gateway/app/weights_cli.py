@@ -40,7 +40,12 @@ def run_weights(args: argparse.Namespace) -> int:
     from runtime.telemetry.commands import CommandRejected, command_key, parse_command
     from runtime.telemetry.liveliness import query_status
     from runtime.telemetry.registry import check_rig
-    from runtime.telemetry.settings import default_rig, open_session, settings_from_args, zenoh_config
+    from runtime.telemetry.settings import (
+        default_rig,
+        open_session,
+        settings_from_args,
+        zenoh_config,
+    )
 
     if args.rig is None:  # the same default as hil gateway's: $HIL_RIG or rig-<user>
         args.rig = default_rig()
