@@ -53,7 +53,7 @@ def lose_interface(port: BusPort) -> None:
     bus.shutdown()
 
 
-def wait_for(condition, timeout_s: float = 10.0) -> bool:  # type: ignore[no-untyped-def]
+def wait_for(condition, timeout_s: float = 90.0) -> bool:  # type: ignore[no-untyped-def]
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if condition():

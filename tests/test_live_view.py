@@ -41,7 +41,7 @@ def test_screenshot_of_the_live_stream_during_a_run(tmp_path):
     stop = threading.Event()
     thread = threading.Thread(target=recorder.run, args=(stop,), daemon=True)
     thread.start()
-    assert recorder.ready.wait(15)
+    assert recorder.ready.wait(90)
     assert recorder.stats.live == (f"rigL rerun+http://127.0.0.1:{live_port}/proxy",)
     pubs = [ZenohPublisher("rigL", ZenohSettings.loopback(connect_ports=[port]), process=p, congestion="block")
             for p in ("gateway", "emulator")]

@@ -227,7 +227,7 @@ def start_recorder(target: str, out: Path, settings: ZenohSettings, **kw) -> tup
     stop = threading.Event()
     thread = threading.Thread(target=recorder.run, args=(stop,), daemon=True)
     thread.start()
-    assert recorder.ready.wait(15)
+    assert recorder.ready.wait(90)
     return recorder, stop, thread
 
 

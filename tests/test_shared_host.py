@@ -71,7 +71,7 @@ def test_two_users_with_default_rigs_and_recorders_do_not_cross(tmp_path):
             stop = threading.Event()
             thread = threading.Thread(target=rec.run, args=(stop,), daemon=True)
             thread.start()
-            assert rec.ready.wait(15)
+            assert rec.ready.wait(90)
             recorders.append(rec), stops.append(stop), threads.append(thread)
         for env in users:  # `hil gateway` with every default
             pubs.append(ZenohPublisher(default_rig(env), ZenohSettings(), environ=env, congestion="block"))

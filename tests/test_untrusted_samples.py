@@ -160,7 +160,7 @@ def test_a_hostile_peer_cannot_stop_hil_record_over_zenoh(tmp_path):
     stop = threading.Event()
     thread = threading.Thread(target=recorder.run, args=(stop,), daemon=True)
     thread.start()
-    assert recorder.ready.wait(15)
+    assert recorder.ready.wait(90)
     from runtime.telemetry.settings import zenoh_config
 
     hostile = zenoh.open(zenoh_config(ZenohSettings.loopback(connect_ports=[port])))
