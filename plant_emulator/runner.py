@@ -12,8 +12,12 @@ up to the step due at that time (``(t - start) // dt``: after a stall it catches
 ``k * dt`` stays the run's elapsed time) with the latest valid demand, and the frames are
 sent with ``SIM_Step`` in real-time mode (the gateway's time base, runtime/timebase.py).
 The plant kernel is compiled before the first deadline (``warm_up``): numba's first call
-took seconds and stalled the first steps. ``latency_clock`` (optional) measures, per step,
-the time from the last input frame sent to the demand frame received (benchmarks).
+took seconds and stalled the first steps. ``await_gateway_s`` > 0 (real time): step 0 waits
+until a gateway is heard (its first demand frame), at most that many wall seconds, so a
+plant whose process starts before the gateway's does not drive the cycle alone; no gateway
+in time: no step is taken and ``gateway_wait_timed_out`` is True (``hil emulator`` exits 3).
+``latency_clock`` (optional) measures, per step, the time from the last input frame sent to
+the demand frame received (benchmarks).
 Units: steps of ``dt_s``; ns on the injected clocks.
 """
 
@@ -39,8 +43,13 @@ class EmulatorRunner:
     def __init__(self, core: EmulatorCore, port: Port, clock: Clock, *, sync: bool,
                  sync_timeout_s: float = 1.0, latency_clock: Clock | None = None,
                  on_step: Callable[[int, list[OutFrame]], None] | None = None,
-                 warn_interval_s: float = 5.0) -> None:
+                 warn_interval_s: float = 5.0, await_gateway_s: float = 0.0) -> None:
+        if not 0.0 <= await_gateway_s <= 86_400.0 or await_gateway_s != await_gateway_s:
+            raise ValueError(f"await_gateway_s {await_gateway_s}: must be in [0, 86400] s")
         self.core = core
+        self.await_gateway_s = await_gateway_s
+        self.gateway_heard = await_gateway_s == 0.0  # nothing to wait for: counts as heard
+        self.gateway_wait_timed_out = False
         self.port = port
         self.clock = clock
         self.sync = sync
@@ -63,6 +72,8 @@ class EmulatorRunner:
 
     def run(self, max_steps: int | None = None) -> dict[str, Any]:
         self.core.warm_up()
+        if not self.sync and not self.gateway_heard and not self._await_gateway():
+            return self.summary()
         _log.info("emulator running (%s) from step %d", "lock-step" if self.sync else "real time",
                   self.core.step)
         if self.sync:
@@ -73,6 +84,29 @@ class EmulatorRunner:
             self._run_realtime(max_steps)
         _log.info("emulator stopped after %d steps (%d sync timeouts)", self.steps, self.sync_timeouts)
         return self.summary()
+
+    def _await_gateway(self) -> bool:
+        """Real time, before step 0: block until a demand frame comes (it is kept as the
+        plant's demand) or ``await_gateway_s`` passes or a stop is requested."""
+        deadline_ns = self.clock.now_ns() + round(self.await_gateway_s * 1e9)
+        _log.info("emulator waiting for a gateway (its first demand frame, at most %.0f s)",
+                  self.await_gateway_s)
+        while not self.stop_event.is_set():
+            left_ns = deadline_ns - self.clock.now_ns()
+            if left_ns <= 0:
+                break
+            rx = self.port.get(min(0.1, left_ns * 1e-9))
+            if rx is None:
+                continue
+            self.core.on_frame(rx.t_ns, rx)
+            if rx.key in self.demand_keys and not rx.is_error_frame:
+                self.gateway_heard = True
+                return True
+        if not self.stop_event.is_set():
+            self.gateway_wait_timed_out = True
+            _log.error("no gateway heard within %.0f s (no demand frame): the plant did not start",
+                       self.await_gateway_s)
+        return False
 
     def _send(self, frames: list[OutFrame], t_ns: int | None = None) -> None:
         for frame in frames:
@@ -156,6 +190,7 @@ class EmulatorRunner:
             "sync_timeouts": self.sync_timeouts,
             "late_steps": self.late_steps,
             "answered_steps": self.answered_steps,
+            "gateway_wait_timed_out": self.gateway_wait_timed_out,
             "send_failures": self.send_failures,
             "frames_sent": self.core.frames_sent,
             "error_frames_sent": self.core.error_frames_sent,

@@ -41,6 +41,10 @@ def register(sub: Any) -> None:
     p.add_argument("--sync-timeout-s", type=float, default=1.0,
                    help="lock-step: wall seconds to wait for the demand (default 1); a step whose "
                    "demand does not come in time is a sync timeout (the plant keeps its last valid demand)")
+    p.add_argument("--await-gateway-s", type=float, default=0.0, metavar="S",
+                   help="real time: start the cycle only once a gateway is heard (its first "
+                   "EMS_ApuDemand), waiting at most S wall seconds; none by then: exit 3 "
+                   "(default 0: start at once)")
     p.add_argument("--duration-s", type=float, default=None, help="simulated seconds (default: until stopped)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC", help=FAULT_HELP)
     p.add_argument("--log", default=None, metavar="FILE", help="record the bus to FILE (.blf, .asc, .log, .trc, .csv or .mf4)")
@@ -72,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise StartupError(f"--duration-s {args.duration_s}: must be in (0, {MAX_DURATION_S:g}] s")
     if not args.sync_timeout_s > 0:
         raise StartupError(f"--sync-timeout-s {args.sync_timeout_s}: must be > 0")
+    if not 0 <= args.await_gateway_s <= 86_400:
+        raise StartupError(f"--await-gateway-s {args.await_gateway_s}: must be in [0, 86400] s")
     codec, config = load_common(args)
     plant, ems = config.plant, config.ems
     faults = parse_faults(args.fault, codec, ems.dt_s)
@@ -85,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
                             epoch_offset_ns=clock.epoch_offset_ns)
         settings = settings_from_args(args, fd=codec.is_fd)
         port = BusPort(settings, clock, **bus_ports_ids(codec, "emulator"), log_path=args.log, name="emulator")
-        runner = EmulatorRunner(core, port, clock, sync=args.sync, sync_timeout_s=args.sync_timeout_s)
+        runner = EmulatorRunner(core, port, clock, sync=args.sync, sync_timeout_s=args.sync_timeout_s,
+                                await_gateway_s=0.0 if args.sync else args.await_gateway_s)
         status.source = lambda: {"step": core.step, "sim_time_s": core.sim_time_s, "sync": args.sync}
         max_steps = round(args.duration_s / ems.dt_s) if args.duration_s is not None else None
         with port, stop_on_signals(runner.request_stop):
@@ -103,6 +110,10 @@ def run(args: argparse.Namespace) -> int:
                  f"{args.sync_timeout_s:g} s; the plant kept its last valid demand, 0 W once stale)")
     line += f", late steps {s['late_steps']}"
     print(line)
+    if s["gateway_wait_timed_out"]:
+        print(f"error: real time: no gateway heard within --await-gateway-s {args.await_gateway_s:g} s "
+              "(no EMS_ApuDemand on the bus); the plant did not start", file=sys.stderr)
+        return EXIT_NO_GATEWAY
     if args.sync and s["steps"] and not s["answered_steps"]:
         print(f"error: lock-step: none of the {s['steps']} steps was answered by a gateway; start "
               "`hil gateway --sync` on the same bus first", file=sys.stderr)
