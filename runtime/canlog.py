@@ -134,7 +134,8 @@ class CanLog:
         not see it, the next one judges it. It stays where the node handled it (after the
         tick's own frames, which is what a replay follows) and gets the previous entry's
         time, the earliest it could have acted on it; ``restamped`` and ``max_restamp_ns``
-        count it. Own (Tx) frames keep their stamp: it is the tick's telemetry ``bus_time``.
+        count it (one line at ``close``). Own (Tx) frames keep their stamp: it is the tick's
+        telemetry ``bus_time``.
         """
         # a copy: socketcan sends to ``msg.channel`` when set, so the message sent is not touched.
         # The time is the port's clock's, the same the core and the telemetry use.
@@ -152,6 +153,10 @@ class CanLog:
 
     def close(self) -> None:
         self.sink.close()  # writes out what is queued, then the file's footer
+        if self.restamped:  # once, at the end: how often the receive thread lagged its queue
+            _log.info("%s: %d received frame(s) logged at the previous entry's time (stamped up to "
+                      "%.3f ms before it, queued after a tick's drain)", self.sink.name, self.restamped,
+                      self.max_restamp_ns * 1e-6)
 
 
 def _open_writer(path: Path) -> Any:

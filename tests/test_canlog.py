@@ -8,6 +8,7 @@ the stamp is older than the tick, the frame is judged by the next one. Determini
 
 from __future__ import annotations
 
+import logging
 import threading
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,9 @@ def test_a_frame_stamped_before_a_tick_but_queued_after_it_does_not_go_back_in_t
     assert times[1] == pytest.approx(tick_ns, abs=2_000)  # the Tx stamp is the tick's bus time, untouched
     assert times[2] >= times[1] - 2_000, f"log goes back {1e-6 * (times[1] - times[2]):.1f} ms"
 
-def test_restamps_are_counted_and_own_frames_keep_their_stamp(tmp_path: Path) -> None:
+def test_restamps_are_counted_and_own_frames_keep_their_stamp(tmp_path: Path,
+                                                               caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="hil.bus")
     clock = SimClock()
     log = CanLog(tmp_path / "n.log", "vcan0", 0, clock)
     msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
@@ -100,4 +103,6 @@ def test_restamps_are_counted_and_own_frames_keep_their_stamp(tmp_path: Path) ->
     log.write(msg, 99 * MS, is_rx=False)
     log.close()
     assert log.restamped == 1 and log.max_restamp_ns == 3 * MS
+    assert any("1 received frame(s) logged at the previous entry's time (stamped up to 3.000 ms"
+               in r.getMessage() for r in caplog.records)
     assert [round(f.t_ns / MS) for f in read_log(tmp_path / "n.log")] == [90, 100, 100, 101, 99]
