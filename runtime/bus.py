@@ -22,6 +22,7 @@ gateway passes its mapped output messages and nothing else is ever sent.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -185,8 +186,10 @@ class BusPort:
         self._send_errors_in_row = 0
         self.counts: dict[str, int] = dict.fromkeys(
             ("rx", "rx_errors", "tx", "tx_errors", "tx_dropped", "tx_refused", "error_frames", "overflow",
-             "lost", "reopened", "echoes"), 0
+             "lost", "reopened", "echoes", "restamped"), 0
         )
+        self._last_tx_ns: int | None = None  # the latest stamp of an own frame (see _handed)
+        self.max_restamp_ns = 0
 
     # -- life cycle ------------------------------------------------------------------------
     def open(self) -> BusPort:
@@ -220,9 +223,13 @@ class BusPort:
             left = list(self._queue)
             self._queue.clear()
         for rx, msg in left:
-            self._write(msg, rx.t_ns, is_rx=True)
+            self._write(msg, self._handed(rx).t_ns, is_rx=True)
         if self._log is not None:
             self._log.close()
+        if self.counts["restamped"]:  # once, at the end: how often the receive thread lagged its queue
+            _log.info("%s: %d received frame(s) handed out at the last own frame's time (stamped up to "
+                      "%.3f ms before it, queued after that tick's drain)", self.name,
+                      self.counts["restamped"], self.max_restamp_ns * 1e-6)
 
     def __enter__(self) -> BusPort:
         return self.open() if self._thread is None else self
@@ -246,16 +253,31 @@ class BusPort:
             item = self._queue.popleft() if self._queue else None
         if item is None:
             return None
-        self._write(item[1], item[0].t_ns, is_rx=True)
-        return item[0]
+        rx = self._handed(item[0])
+        self._write(item[1], rx.t_ns, is_rx=True)
+        return rx
 
     def drain(self, limit: int = 4096) -> list[RxFrame]:
         with self._cv:
             n = min(limit, len(self._queue))
             items = [self._queue.popleft() for _ in range(n)]
-        for rx, msg in items:
+        frames = [self._handed(rx) for rx, _ in items]
+        for rx, (_, msg) in zip(frames, items, strict=True):
             self._write(msg, rx.t_ns, is_rx=True)
-        return [rx for rx, _ in items]
+        return frames
+
+    def _handed(self, rx: RxFrame) -> RxFrame:
+        """A received frame is never handed out (and logged) with a time before our last own
+        frame's: the receive thread stamped it before that tick read its clock, but queued it
+        only after the tick's drain (it lost the CPU in between: up to 75 ms in the TCG VM),
+        so that tick did not see it. It gets the tick's time, the earliest the node could
+        act on it; the core, the log and a replay then agree, and the log never goes back."""
+        last = self._last_tx_ns
+        if last is None or rx.t_ns >= last:
+            return rx
+        self.counts["restamped"] += 1
+        self.max_restamp_ns = max(self.max_restamp_ns, last - rx.t_ns)
+        return dataclasses.replace(rx, t_ns=last)
 
     def _rx_loop(self) -> None:
         backoff = self.backoff_initial_s
@@ -369,6 +391,7 @@ class BusPort:
                 self.counts["tx_dropped"] += 1
                 return False
             self._write(msg, stamp_ns, is_rx=False)  # before sending, so the log keeps cause before effect
+            self._last_tx_ns = stamp_ns if self._last_tx_ns is None else max(self._last_tx_ns, stamp_ns)
             self._expect_echo(msg, True)  # before the send: the echo may beat bus.send's return
             try:
                 bus.send(msg, timeout=self.send_timeout_s)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import logging
 import struct
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -119,44 +118,18 @@ class CanLog:
             _log.warning("%s: %s logs cannot hold error frames (python-can's writer drops them); "
                          "use .blf, .asc, .log or .mf4 to keep them", path, path.suffix)
         self.epoch_offset_ns = int(epoch_offset_ns)
-        self._lock = threading.Lock()  # the tick thread writes; the receive thread rarely (overflow)
-        self._last_ns: int | None = None
-        self.restamped = 0  # received frames logged later than their receive stamp (see write)
-        self.max_restamp_ns = 0
 
     def write(self, msg: can.Message, t_ns: int, *, is_rx: bool) -> None:
-        """Log one frame at ``t_ns`` (the port's clock) in the order the node handled it.
-
-        A received frame is never logged earlier than the entry before it. Such a frame was
-        stamped by the receive thread before the last tick read its clock but reached the
-        port's queue only after that tick had drained it (the receive thread lost the CPU
-        between its stamp and the queue; under qemu TCG that took milliseconds): the tick did
-        not see it, the next one judges it. It stays where the node handled it (after the
-        tick's own frames, which is what a replay follows) and gets the previous entry's
-        time, the earliest it could have acted on it; ``restamped`` and ``max_restamp_ns``
-        count it (one line at ``close``). Own (Tx) frames keep their stamp: it is the tick's
-        telemetry ``bus_time``.
-        """
         # a copy: socketcan sends to ``msg.channel`` when set, so the message sent is not touched.
         # The time is the port's clock's, the same the core and the telemetry use.
         entry = copy.copy(msg)
-        with self._lock:
-            if is_rx and self._last_ns is not None and t_ns < self._last_ns:
-                self.restamped += 1
-                self.max_restamp_ns = max(self.max_restamp_ns, self._last_ns - t_ns)
-                t_ns = self._last_ns
-            self._last_ns = t_ns if self._last_ns is None else max(self._last_ns, t_ns)
-            entry.timestamp = (t_ns + self.epoch_offset_ns) * 1e-9
-            entry.channel = self.channel
-            entry.is_rx = is_rx
-            self.sink.put(entry)  # under the lock: the file's order is the order of the stamps
+        entry.timestamp = (t_ns + self.epoch_offset_ns) * 1e-9
+        entry.channel = self.channel
+        entry.is_rx = is_rx
+        self.sink.put(entry)
 
     def close(self) -> None:
         self.sink.close()  # writes out what is queued, then the file's footer
-        if self.restamped:  # once, at the end: how often the receive thread lagged its queue
-            _log.info("%s: %d received frame(s) logged at the previous entry's time (stamped up to "
-                      "%.3f ms before it, queued after a tick's drain)", self.sink.name, self.restamped,
-                      self.max_restamp_ns * 1e-6)
 
 
 def _open_writer(path: Path) -> Any:

@@ -1,6 +1,7 @@
-"""A node's CAN log keeps time order when its receive thread stamps a frame and loses the CPU
-before the frame reaches the port's queue (what the vcan lane's real-time phase saw under
-qemu TCG: one backward timestamp in the gateway's log).
+"""A bus port hands out and logs a received frame no earlier than its last own frame when the
+receive thread stamped the frame and lost the CPU before it reached the port's queue (what
+the vcan lane's real-time phase saw under qemu TCG: backward timestamps in the gateway's log,
+up to 75 ms). The core, the log and so a replay see the same time.
 
 The interleaving is forced, not waited for: the receive thread's clock read blocks (after
 taking its value) until the tick thread has drained, read its own time and sent its frame --
@@ -8,7 +9,6 @@ the stamp is older than the tick, the frame is judged by the next one. Determini
 
 from __future__ import annotations
 
-import logging
 import threading
 from pathlib import Path
 from typing import Any
@@ -18,7 +18,6 @@ import pytest
 
 from dbc.frames import OutFrame
 from runtime.bus import BusPort, BusSettings, read_log
-from runtime.canlog import CanLog
 from runtime.clock import SimClock
 
 MS = 1_000_000
@@ -81,28 +80,12 @@ def test_a_frame_stamped_before_a_tick_but_queued_after_it_does_not_go_back_in_t
         while port.counts["rx"] < 2 and not deadline.wait(0.01):
             pass
         frames = port.drain()  # the next tick judges it
-        assert [(f.arbitration_id, f.t_ns) for f in frames] == [(0x111, 1_000 * MS)]  # its true stamp
+        # at the tick's time: that tick acted without it; the core and the log agree on it
+        assert [(f.arbitration_id, f.t_ns) for f in frames] == [(0x111, tick_ns)]
+        assert port.counts["restamped"] == 1 and port.max_restamp_ns == 40 * MS
     logged = list(read_log(log))
     assert [(f.arbitration_id, f.is_rx) for f in logged] == [(0x110, True), (0x200, False), (0x111, True)]
     times = [f.t_ns - clock.epoch_offset_ns for f in logged]
     assert times[1] == pytest.approx(tick_ns, abs=2_000)  # the Tx stamp is the tick's bus time, untouched
     assert times[2] >= times[1] - 2_000, f"log goes back {1e-6 * (times[1] - times[2]):.1f} ms"
-
-def test_restamps_are_counted_and_own_frames_keep_their_stamp(tmp_path: Path,
-                                                               caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.INFO, logger="hil.bus")
-    clock = SimClock()
-    log = CanLog(tmp_path / "n.log", "vcan0", 0, clock)
-    msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
-    log.write(msg, 90 * MS, is_rx=True)
-    log.write(msg, 100 * MS, is_rx=False)
-    log.write(msg, 97 * MS, is_rx=True)  # stamped 3 ms before the tick that did not see it
-    log.write(msg, 101 * MS, is_rx=True)
-    # never happens in the service's order; kept as stamped (python-can's candump writer only
-    # clamps to the first entry's time)
-    log.write(msg, 99 * MS, is_rx=False)
-    log.close()
-    assert log.restamped == 1 and log.max_restamp_ns == 3 * MS
-    assert any("1 received frame(s) logged at the previous entry's time (stamped up to 3.000 ms"
-               in r.getMessage() for r in caplog.records)
-    assert [round(f.t_ns / MS) for f in read_log(tmp_path / "n.log")] == [90, 100, 100, 101, 99]
+    assert times[2] == pytest.approx(frames[0].t_ns, abs=2_000)  # what the core saw is what a replay sees
