@@ -30,9 +30,11 @@ Checks (issue 6), each from files, never from the guest's word alone:
   SIM_Step frames whose numbers keep increasing, and the emulator steps at lock-step pace
   again (it took the demand) with few sync timeouts in its exit summary.
 
-- ``rt_*``: the real-time phase (``LANE_RT_DURATION_S`` s without ``--sync``), judged by the
-  udp_multicast lane's ``rt_checks.py``: shared timeline, cadence, logs, no fault after
-  start-up, HIL vs SIL in real time, replay of the gateway's own log, dashboard screenshot.
+- ``rt_*``: the real-time phase (``LANE_RT_DURATION_S`` s without ``--sync``): ``rt_start``
+  (``rt_startup.py``: the plant's step 0 follows the gateway's first demand within 10 s;
+  each process's start-up in the guest reported), then the udp_multicast lane's
+  ``rt_checks.py``: shared timeline, cadence, logs, no fault after start-up, HIL vs SIL in
+  real time, replay of the gateway's own log, dashboard screenshot.
 
 Parsing and references live in ``lane_data.py``, the bus checks in ``bus_checks.py``; all
 pure (files in, :class:`Check` out) and unit-tested in ``test_check_lane.py`` without CAN.
@@ -294,8 +296,14 @@ def realtime_checks(out: Path, env: Mapping[str, str]) -> list[Check]:
     if not (out / "rt_lane.json").is_file():
         return [Check("rt_lane", "fail", "the real-time phase left no rt_lane.json (see events.log)")]
     import rt_checks
+    from rt_startup import check_rt_start
 
-    return [Check(f"rt_{c.name}", c.status, c.detail) for c in rt_checks.run_checks(out, prefix="rt_")]
+    try:
+        start = check_rt_start(out)
+    except Exception as exc:  # a check that crashes is a failed check, not a crashed judge
+        start = Check("rt_start", "fail", f"{type(exc).__name__}: {exc}")
+    return [Check(start.name, start.status, start.detail)] + \
+        [Check(f"rt_{c.name}", c.status, c.detail) for c in rt_checks.run_checks(out, prefix="rt_")]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -261,22 +261,46 @@ await_exit() {  # await_exit NAME TIMEOUT_S: a process that stops by itself
     fi
     unset "PIDS[$name]"
 }
+# rt_hil NAME: how the real-time phase starts hil: through tests/hil/startup_probe.py, which
+# times each start-up step into rt_NAME_startup.json
+rt_hil() { echo "$LANE_PY $LANE_REPO/tests/hil/startup_probe.py $OUT/rt_$1_startup.json --"; }
+# CPU use of the real-time processes every 2 s (clock ticks of user+system time), and load
+cpu_sampler() {
+    local name pid line
+    while :; do
+        line="$(date +%s.%N) load $(cut -d' ' -f1-3 /proc/loadavg)"
+        for name in rtrec rtgw rtemu; do
+            pid=$(cat "$OUT/$name.pid" 2>/dev/null)  # a subshell: PIDS is a copy from its start
+            [[ -n $pid && -r /proc/$pid/stat ]] &&
+                line+=" $name=$(awk '{ print $14 + $15 }' "/proc/$pid/stat" 2>/dev/null)"
+        done
+        echo "$line" >>"$OUT/rt_cpu.log"
+        sleep 2
+    done
+}
 if [[ ${LANE_RT_DURATION_S:-0} != 0 ]]; then
     event "real-time phase: ${LANE_RT_DURATION_S} s"
+    [[ ${LANE_NUMBA_DEBUG:-0} == 1 ]] && export NUMBA_DEBUG_CACHE=1
+    cpu_sampler & SAMPLER_PID=$!
+    # The recorder and the emulator start together; the emulator holds its step 0 until it
+    # hears the gateway (--await-gateway-s), so the gateway, started once both are ready,
+    # runs alone for one tick, not for the emulator's whole start (150 s here before).
     # shellcheck disable=SC2086
-    start rtrec "$LANE_HIL" record "$OUT/rt_run.rrd" --rig "$LANE_RIG" --listen "$ZEP" \
+    start rtrec $(rt_hil recorder) record "$OUT/rt_run.rrd" --rig "$LANE_RIG" --listen "$ZEP" \
         --flush-s 1 --quiet $LANE_RECORD_ARGS
-    wait_for 180 "real-time recorder listening on $ZEP" tcp_listening "$LANE_ZENOH_PORT"
-    RX_ALL_BASE=$(rx_all_count)
     # shellcheck disable=SC2086
-    start rtgw "$LANE_HIL" gateway --interface socketcan --channel "$CH" --rig "$LANE_RIG" \
-        --log "$OUT/rt_gateway.log" $LANE_GATEWAY_ARGS
-    wait_for 180 "real-time gateway receiving on $CH" rx_filter_for 050
-    # shellcheck disable=SC2086
-    start rtemu "$LANE_HIL" emulator --interface socketcan --channel "$CH" \
+    start rtemu $(rt_hil emulator) emulator --interface socketcan --channel "$CH" \
         --cycle "$LANE_RT_CYCLE" --soc-start "$LANE_SOC_START" --duration-s "$LANE_RT_DURATION_S" \
+        --await-gateway-s "$LANE_RT_READY_S" \
         --rig "$LANE_RIG" --log "$OUT/rt_emulator.log" $LANE_EMULATOR_ARGS
-    wait_for 180 "real-time emulator stepping" grep -q "emulator running" "$OUT/rtemu.log"
+    wait_for "$LANE_RT_READY_S" "real-time recorder listening on $ZEP" tcp_listening "$LANE_ZENOH_PORT"
+    wait_for "$LANE_RT_READY_S" "real-time emulator waiting for a gateway" \
+        grep -q "emulator waiting for a gateway" "$OUT/rtemu.log"
+    # shellcheck disable=SC2086
+    start rtgw $(rt_hil gateway) gateway --interface socketcan --channel "$CH" --rig "$LANE_RIG" \
+        --log "$OUT/rt_gateway.log" $LANE_GATEWAY_ARGS
+    wait_for "$LANE_RT_READY_S" "real-time emulator stepping (it heard the gateway)" \
+        grep -q "emulator running" "$OUT/rtemu.log"
     await_exit rtemu $((LANE_RT_DURATION_S + 120))
     sleep 0.5
     stop rtgw TERM 30
@@ -287,6 +311,7 @@ if [[ ${LANE_RT_DURATION_S:-0} != 0 ]]; then
         "$CH" "$LANE_RT_CYCLE" "$LANE_SOC_START" "$LANE_RT_DURATION_S" \
         "$(rc_json rtrec)" "$(rc_json rtgw)" "$(rc_json rtemu)" >"$OUT/rt_lane.json"
     cp "$OUT/rtgw.log" "$OUT/rt_gateway.out"; cp "$OUT/rtemu.log" "$OUT/rt_emulator.out"
+    kill "$SAMPLER_PID" 2>/dev/null
     event "real-time phase done"
 fi
 [[ $LANE_MODE == vm ]] && dmesg >"$OUT/dmesg.log" 2>&1

@@ -172,6 +172,10 @@ build_image() {
     link_tree "$REPO/.venv" "$stage/venv"
     link_tree "$stdlib" "$stage/stdlib"
     rm -rf "$stage/stdlib/site-packages"; mkdir "$stage/stdlib/site-packages"  # venv does not use it
+    # python-can imports its MF4 support (asammdf, which loads pandas) at `import can` when it
+    # is installed: 39-49 s of every gateway and emulator start in the TCG guest (0.6 s of 2 s
+    # on the host). The lane writes .log files only, so its image leaves asammdf out.
+    rm -rf "$stage"/venv/lib/python3*/site-packages/asammdf "$stage"/venv/lib/python3*/site-packages/asammdf-*.dist-info
     cp -L "$real" "$stage/bin/python"
     {
         echo "venv $REPO/.venv"
@@ -209,6 +213,9 @@ zenoh_args() {
     fi
 }
 
+RT_S=${HIL_LANE_RT_S:-0}
+[[ $RT_S =~ ^[0-9]+$ ]] || { echo "vcan-lane: error: HIL_LANE_RT_S=$RT_S: expected whole seconds" >&2; exit 2; }
+LANE_TIMEOUT_S=${HIL_LANE_TIMEOUT_S:-$((RT_S > 0 ? 900 : 600))}
 NUMBA_CACHE=$CACHE/numba-generic
 mkdir -p "$NUMBA_CACHE"
 if [[ $MODE == vm ]]; then
@@ -239,9 +246,11 @@ LANE_STEPS_A=${HIL_LANE_STEPS:-900}
 LANE_STEPS_B=50
 LANE_DOWN_S=3
 LANE_DRIVE_TIMEOUT_S=240
-LANE_DEADLINE_S=${HIL_LANE_TIMEOUT_S:-600}
-LANE_RT_DURATION_S=${HIL_LANE_RT_S:-0}
+LANE_DEADLINE_S=$LANE_TIMEOUT_S
+LANE_RT_DURATION_S=$RT_S
 LANE_RT_CYCLE=wltc
+LANE_RT_READY_S=${HIL_LANE_RT_READY_S:-300}
+LANE_NUMBA_DEBUG=${HIL_LANE_NUMBA_DEBUG:-0}
 LANE_RECORD_ARGS=""
 LANE_GATEWAY_ARGS="$(zenoh_args gateway)"
 LANE_EMULATOR_ARGS="--sync-timeout-s 5 $(zenoh_args emulator)"
@@ -256,12 +265,21 @@ if [[ $MODE == vm ]]; then
     # The guest's exit code is not passed back: guest_lane.sh writes $OUT/status instead.
     # stdin from /dev/null: virtme-ng reads the terminal settings of stdin and crashes when
     # there is none (CI runs with stdin closed).
-    PATH=$CACHE/tools/bin:$PATH timeout --kill-after=15 $((${HIL_LANE_TIMEOUT_S:-600} + 60)) \
+    # `time`: how much of the host's CPU qemu got (its vCPUs are threads of one process); a
+    # guest that got well under its 2 vCPUs ran everything slower, real time included.
+    TIMEFORMAT="%R %U %S"
+    { time PATH=$CACHE/tools/bin:$PATH timeout --kill-after=15 $((LANE_TIMEOUT_S + 60)) \
         vng -v "${KVM_FLAG[@]}" --force-9p -r "$VMLINUZ" --append edd=off \
         --cpus "${HIL_LANE_VM_CPUS:-2}" --memory "${HIL_LANE_VM_MEMORY:-3G}" \
         --rwdir "$OUT" --rwdir "$NUMBA_CACHE" \
         --qemu-opts="-drive file=$IMAGE,if=virtio,format=raw,readonly=on -cpu Nehalem" \
-        --exec "$REPO/tests/hil/guest_lane.sh $OUT" </dev/null >"$OUT/vng.log" 2>&1 || true
+        --exec "$REPO/tests/hil/guest_lane.sh $OUT" </dev/null >"$OUT/vng.log" 2>&1 || true; } 2>"$OUT/vm_time.txt"
+    read -r vm_wall vm_user vm_sys <"$OUT/vm_time.txt" || true
+    if [[ -n ${vm_sys:-} ]]; then
+        vm_cores=$(awk -v w="$vm_wall" -v u="$vm_user" -v s="$vm_sys" 'BEGIN { printf "%.2f", (u + s) / w }')
+        echo "vm_cpu_cores $vm_cores" >>"$OUT/timings.txt"
+        say "qemu used $vm_cores host cores on average (the guest has ${HIL_LANE_VM_CPUS:-2} vCPUs)"
+    fi
 else
     "${SUDO[@]}" bash "$REPO/tests/hil/guest_lane.sh" "$OUT" || true
 fi
