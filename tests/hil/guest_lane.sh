@@ -13,9 +13,11 @@
 #              LANE_STEPS_A lock-step steps of driving, vcan down for LANE_DOWN_S and up
 #              again, LANE_STEPS_B more demand frames, SIGTERM to the gateway, then stop
 #              emulator, recorder and candump (each exit code in OUT_DIR/<name>.rc)
-#   real time  (LANE_RT_DURATION_S > 0) hil record, hil gateway and hil emulator again
-#              without --sync for LANE_RT_DURATION_S s: rt_gateway.log, rt_emulator.log,
-#              rt_run.rrd, rt_lane.json (judged by tests/hil/rt_checks.py on the host)
+#   real time  (LANE_RT_DURATION_S > 0) hil record and hil emulator (--await-gateway-s:
+#              it holds step 0 until the gateway is heard) together, then hil gateway,
+#              without --sync, for LANE_RT_DURATION_S s: rt_gateway.log, rt_emulator.log,
+#              rt_run.rrd, rt_lane.json, rt_<name>_startup.json, rt_cpu.log (judged by
+#              tests/hil/rt_startup.py and rt_checks.py on the host)
 # The last thing written is OUT_DIR/status: "done" or "fail: <reason>". The VM does not
 # return our exit code, so the host reads that file instead.
 set -u

@@ -29,7 +29,8 @@ NAMES = ("recorder", "emulator", "gateway")
 
 
 def startup_summary(out: Path, name: str) -> str:
-    """``name 123 s to its loop: import can 40 s, ...`` (the three longest phases)."""
+    """``name: timed steps done at 123 s (import can 40 s, ...)`` (the three longest; the
+    recorder's own set-up after its imports is not timed)."""
     path = out / f"rt_{name}_startup.json"
     if not path.is_file():
         return f"{name}: no start-up figures"
@@ -37,7 +38,7 @@ def startup_summary(out: Path, name: str) -> str:
     steps = [p for p in phases if p[0] != "exit"]
     ready_s = max(float(p[1]) + float(p[2]) for p in steps)
     top = sorted(steps, key=lambda p: -float(p[2]))[:3]
-    return f"{name} {ready_s:.0f} s to its loop (" + ", ".join(f"{p[0]} {float(p[2]):.0f} s" for p in top) + ")"
+    return f"{name}: timed steps done at {ready_s:.0f} s (" + ", ".join(f"{p[0]} {float(p[2]):.0f} s" for p in top) + ")"
 
 
 def check_rt_start(out: Path) -> Check:

@@ -24,11 +24,14 @@
 # Knobs (environment): HIL_LANE_MODE, HIL_LANE_OUT, HIL_LANE_CACHE, HIL_VCAN_CHANNEL
 # (vcan0), HIL_LANE_STEPS (900 lock-step steps = 90 s of driving before the link flap),
 # HIL_LANE_RT_S (0: seconds of the real-time phase after the lock-step one; 0 skips it. Off
-# by default: in the TCG VM the real-time emulator took 150 s to start, so the gateway ran
-# alone that long and rt_screenshot saw the plant over 28 % of the plot; rt_logs also saw one
-# backward timestamp in the gateway log there. Both are open in the closing note of issue 11;
-# the real-time udp_multicast lane of make test covers real time meanwhile),
-# HIL_LANE_VM_CPUS (2), HIL_LANE_VM_MEMORY (3G), HIL_LANE_TIMEOUT_S (guest deadline, 600),
+# by default: its start order and the backward log timestamp are fixed (docs/VCAN.md "Real
+# time in the TCG VM"), but on this loaded 2-core host qemu got 0.76 cores for its 2 vCPUs
+# and the guest could not keep 10 Hz: 136 missed gateway deadlines and 134 late plant steps in
+# 60 s, stale-input faults. The real-time udp_multicast lane of make test covers real time),
+# HIL_LANE_RT_READY_S (300: how long each real-time process may take to start; the emulator
+# waits that long for the gateway), HIL_LANE_NUMBA_DEBUG (1: numba's cache log in the
+# real-time processes' output), HIL_LANE_VM_CPUS (2), HIL_LANE_VM_MEMORY (3G),
+# HIL_LANE_TIMEOUT_S (guest deadline, 600; 900 with the real-time phase),
 # HIL_LANE_KVM=1 (use KVM where it works; it hangs on the CI machines, so TCG by default).
 set -euo pipefail
 

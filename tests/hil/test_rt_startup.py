@@ -34,7 +34,7 @@ def test_a_plant_that_waited_for_the_gateway_passes_with_the_figures(tmp_path: P
     c = rt_startup.check_rt_start(tmp_path)
     assert c.status == "pass", c.detail
     assert "0.25 s after the gateway's first demand" in c.detail
-    assert "gateway 90 s to its loop (import can 40 s, import numba 14 s, interpreter 4 s)" in c.detail
+    assert "gateway: timed steps done at 90 s (import can 40 s, import numba 14 s, interpreter 4 s)" in c.detail
     assert "emulator: no start-up figures" in c.detail
 
 
