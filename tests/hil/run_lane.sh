@@ -27,7 +27,8 @@
 # by default: its start order and the backward log timestamp are fixed (docs/VCAN.md "Real
 # time in the TCG VM"), but on this loaded 2-core host qemu got 0.76 cores for its 2 vCPUs
 # and the guest could not keep 10 Hz: 136 missed gateway deadlines and 134 late plant steps in
-# 60 s, stale-input faults. The real-time udp_multicast lane of make test covers real time),
+# 60 s, stale-input faults; with the host quieter (qemu 1.21 cores) 17 of 18 checks passed
+# and one stall still faulted. The real-time udp_multicast lane of make test covers real time),
 # HIL_LANE_RT_READY_S (300: how long each real-time process may take to start; the emulator
 # waits that long for the gateway), HIL_LANE_NUMBA_DEBUG (1: numba's cache log in the
 # real-time processes' output), HIL_LANE_VM_CPUS (2), HIL_LANE_VM_MEMORY (3G),
