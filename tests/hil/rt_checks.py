@@ -263,9 +263,11 @@ def check_no_fault_after_start(run: Run) -> Check:
            or int(d.fields["ems_mode"]) not in (MODE_CD, MODE_CS)]
     gaps = [g for g in run_stalls(run) if g[1] >= start]
     unexplained = [(t, d) for t, d in bad if not explained(t, gaps, RECOVERY_ALLOWANCE_NS)]
-    # a latched (sticky) fault bit that changed outside a stall is a fault too
-    unexplained += [(t, d) for t, d in window if int(d.fields["fault_bits"]) >> 8 != latched0
-                    and not explained(t, gaps, RECOVERY_ALLOWANCE_NS) and (t, d) not in unexplained]
+    # the latched (sticky) byte may only grow at a tick inside a stall or its recovery
+    latched = [int(d.fields["fault_bits"]) >> 8 for _, d in window]
+    unexplained += [window[i] for i in range(len(window))
+                    if latched[i] != (latched[i - 1] if i else latched0)
+                    and not explained(window[i][0], gaps, RECOVERY_ALLOWANCE_NS) and window[i] not in unexplained]
     first_input = inputs[0]
     longest = max((b - a for a, b in gaps), default=0)
     detail = (f"start-up {1e-9 * (start - first_input):.2f} s after the plant's first frame (grace: start-up "

@@ -47,6 +47,8 @@ def synthetic(n: int = 30, fault_at: int | None = None, gap: tuple[int, int] = (
         mode, bits = (0, 0x0F) if k == 0 else (2, 0)
         if fault_at is not None and k >= fault_at and (fault_until is None or k < fault_until):
             mode, bits = 4, 0x0101
+        elif fault_at is not None and fault_until is not None and k >= fault_until:
+            bits = 0x0100  # recovered: the fault stays latched (bits 8-15) for the rest of the run
         for name, fields in (("EMS_ApuDemand", {"apu_enable": 1.0, "apu_power_demand_w": 0.0}),
                              ("EMS_Status", status(mode, bits))):
             data = ENCODE(name, fields, k % 16)
