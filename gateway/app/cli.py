@@ -26,12 +26,15 @@ the viewer's log goes through logging (dashboards/screenshot.py).
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import json
 import logging
 import os
 import sys
+import threading
 import time
+import traceback
 from collections.abc import Sequence
 
 from runtime.signals import PROCESS_STOP, StopRequested
@@ -234,5 +237,42 @@ def _is_user_error(exc: Exception) -> bool:
     return isinstance(exc, CliError | ValueError | OSError)
 
 
+def entry() -> None:
+    """The ``hil`` console script: :func:`main`, then exit without interpreter finalisation.
+
+    Native threads (zenoh's runtime, Rerun's) may call into Python while the interpreter
+    finalises; CPython 3.11 then ends such a thread with ``pthread_exit`` through Rust frames
+    and the process aborts ("FATAL: exception not rethrown", rc -6) although everything was
+    closed and the summary printed (the chaos run saw it on 1 gateway exit in 10 after
+    SIGTERM; the real-time lane once after --max-ticks). So do what finalisation does that
+    matters -- wait for non-daemon threads, run the atexit handlers (logging's, Rerun's and
+    zenoh's flushes), flush stdio -- and leave with main's exit code.
+    """
+    code = EXIT_INTERNAL
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse's --help and usage errors, sys.exit anywhere
+        if isinstance(exc.code, str):
+            print(exc.code, file=sys.stderr)
+        code = exc.code if isinstance(exc.code, int) else EXIT_OK if exc.code is None else EXIT_INTERNAL
+    except BaseException:  # --debug re-raises: the traceback, as Python would print it
+        traceback.print_exc()
+        code = EXIT_INTERNAL
+    finally:
+        try:
+            current = threading.current_thread()
+            for thread in threading.enumerate():
+                if thread is not current and not thread.daemon:
+                    thread.join()
+            atexit._run_exitfuncs()  # the stdlib's own hook for exactly this (os._exit skips atexit)
+        finally:
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except Exception:
+                    pass
+            os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
