@@ -28,7 +28,8 @@ class GatewayConfig:
                                      doc="lock-step: a SIM_Step is accepted only this many steps after the last (gateway/sync.py)")
     # 1 would let a single forged step renumber the run
     sync_resync_steps: int = setting(3, lo=2, hi=100, unit="steps",
-                                     doc="consecutive steps outside the window that adopt their numbering")
+                                     doc="consecutive steps outside the window that adopt their numbering "
+                                         "(lock-step), or that agree on a new run start (real time)")
     max_frames_per_tick: int = setting(1024, lo=16, hi=65536, unit="frames",
                                        doc="real time: frames judged per tick at most; a flood beyond is shed (gateway/intake.py)")
     keep_frames_per_id: int = setting(8, lo=1, hi=65536, unit="frames",

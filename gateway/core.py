@@ -146,7 +146,8 @@ class GatewayCore:
         self._monitored_ids = {codec.frame_key(name): name for name in codec.monitored}
         self.mode_state = ModeState()
         # sim_time of every record: the run's time base, learnt from the emulator's SIM_Step
-        self.time_base = RunTimeBase(epoch_offset_ns=self.config.epoch_offset_ns)
+        self.time_base = RunTimeBase(epoch_offset_ns=self.config.epoch_offset_ns,
+                                     rebase_steps=self.config.sync_resync_steps)
         self._last_tick_ns = 0
         self.ticks = 0
         self.resolved_config: dict[str, object] | None = None
@@ -213,10 +214,13 @@ class GatewayCore:
             if self._bus_off_ns is not None and t_ns > self._bus_off_ns:
                 self._bus_off_ns = None  # frames get through again: the controller recovered
             if name == STEP_MESSAGE and decoded.fields.get("step_mode") == STEP_MODE_REALTIME:
+                ignored = self.time_base.ignored_steps
                 notice = self.time_base.follow_step(t_ns, int(decoded.fields["step_number"]),
                                                     int(decoded.fields["step_period_ms"]) * 1_000_000)
                 if notice is not None:
                     self.notice("INFO", notice)
+                if self.time_base.ignored_steps != ignored:  # counted in the rate-limited report
+                    self.report_rejected("SIM_Step off the run's time base")
         elif isinstance(verdict.reason, FrameError):
             key = f"{name} {verdict.reason.value}"
             self._bad_pending[key] = self._bad_pending.get(key, 0) + 1

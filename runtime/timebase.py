@@ -24,6 +24,11 @@ from enum import StrEnum
 # A real-time SIM_Step whose implied run start is this far from the one in use means a new or
 # stalled emulator run: re-base. Below it, the difference is frame latency and jitter (ms).
 REBASE_TOLERANCE_NS = 1_000_000_000
+# ...but only once this many consecutive steps k, k+1, ... agree on the new origin: one forged
+# CRC-valid SIM_Step (random step number) must not move sim_time by 1e11 s (the chaos run saw
+# the recorder then reject every gateway record as out of range). The gateway passes its
+# ``sync_resync_steps``, the same vote lock-step uses (docs/FAULTS.md rows 19, 19b).
+REBASE_STEPS = 3
 
 
 class TimeSource(StrEnum):
@@ -39,8 +44,12 @@ class RunTimeBase:
     epoch_offset_ns: int = 0
     source: TimeSource = TimeSource.OWN
     origin_ns: int | None = None  # owner-clock time of sim_time 0 (None in lock-step)
-    last_step: int | None = None
+    last_step: int | None = None  # the last step that was followed
     rebases: int = 0
+    rebase_steps: int = REBASE_STEPS
+    ignored_steps: int = 0  # steps that disagreed with the origin and were not (yet) followed
+    # a proposed new origin: (implied origin ns, its latest step, consecutive steps agreeing)
+    candidate: tuple[int, int, int] | None = None
 
     def use_lockstep(self) -> None:
         """Lock-step: the owner's ``t_ns`` is ``k * period`` itself; no origin, no run start."""
@@ -60,28 +69,36 @@ class RunTimeBase:
         """A real-time ``SIM_Step(step)`` received at ``t_ns``; a notice when the origin moves.
 
         The first one sets the origin to ``t_ns - step * period`` (the run started then, give or
-        take the frame's latency); later ones move it only when the steps go back (a new
-        emulator run) or the implied origin is off by more than :data:`REBASE_TOLERANCE_NS`.
+        take the frame's latency). A later one that goes back (a new emulator run) or implies an
+        origin off by more than :data:`REBASE_TOLERANCE_NS` moves it only when it is the
+        ``rebase_steps``-th consecutive step (k, k+1, ...) agreeing on that new origin; until
+        then it is ignored and counted (``ignored_steps``), so a forged step costs nothing.
         """
         if self.lockstep or step < 0 or period_ns <= 0:
             return None
         implied = int(t_ns) - step * int(period_ns)
-        previous, before = self.origin_ns, self.source
+        previous = self.origin_ns
+        if self.source is not TimeSource.EMULATOR or previous is None:
+            self.origin_ns, self.source, self.last_step, self.candidate = implied, TimeSource.EMULATOR, step, None
+            shift_s = (implied - previous) * 1e-9 if previous is not None else 0.0
+            return (f"time base: sim_time follows the emulator's real-time SIM_Step (step {step}; "
+                    f"origin moved {shift_s:+.3f} s from this process's first tick)")
         went_back = self.last_step is not None and step <= self.last_step
-        self.last_step = step
-        if before is TimeSource.EMULATOR and previous is not None and not went_back \
-                and abs(implied - previous) <= REBASE_TOLERANCE_NS:
+        if not went_back and abs(implied - previous) <= REBASE_TOLERANCE_NS:
+            self.last_step, self.candidate = step, None
             return None
-        self.origin_ns = implied
-        self.source = TimeSource.EMULATOR
-        shift_s = (implied - previous) * 1e-9 if previous is not None else 0.0
-        if before is TimeSource.EMULATOR:
-            self.rebases += 1
-            why = "its steps went back (new run)" if went_back else "its clock moved"
-            return (f"time base: the emulator {why}; sim_time re-based to its step {step} "
-                    f"(origin moved {shift_s:+.3f} s)")
-        return (f"time base: sim_time follows the emulator's real-time SIM_Step (step {step}; "
-                f"origin moved {shift_s:+.3f} s from this process's first tick)")
+        cand = self.candidate
+        agreeing = cand[2] + 1 if cand is not None and step == cand[1] + 1 \
+            and abs(implied - cand[0]) <= REBASE_TOLERANCE_NS else 1
+        if agreeing < self.rebase_steps:
+            self.candidate = (implied, step, agreeing)
+            self.ignored_steps += 1
+            return None
+        self.origin_ns, self.last_step, self.candidate = implied, step, None
+        self.rebases += 1
+        why = "its steps went back (new run)" if went_back else "its clock moved"
+        return (f"time base: the emulator {why}; sim_time re-based to its step {step} after {agreeing} "
+                f"consecutive steps agreed (origin moved {(implied - previous) * 1e-9:+.3f} s)")
 
     def sim_time_s(self, t_ns: int) -> float:
         """Seconds since the run's first tick at owner-clock time ``t_ns``."""

@@ -46,16 +46,39 @@ def test_own_origin_until_the_emulator_is_heard_then_its_step_zero() -> None:
     assert tb.sim_time_s(15 * S + 3 * MS) == pytest.approx(2.0)
 
 
-def test_jitter_is_ignored_a_new_run_or_a_jump_rebases() -> None:
+def test_jitter_is_ignored_a_new_run_or_a_jump_rebases_once_three_steps_agree() -> None:
     tb = RunTimeBase()
     tb.follow_step(1 * S, 0, 100 * MS)
     assert tb.follow_step(1 * S + 100 * MS + 40 * MS, 1, 100 * MS) is None  # 40 ms late frame
     assert tb.origin_ns == 1 * S and tb.rebases == 0
-    late = 1 * S + 200 * MS + REBASE_TOLERANCE_NS + 1
-    notice = tb.follow_step(late, 2, 100 * MS)  # the emulator's clock moved by more than 1 s
-    assert notice is not None and "clock moved" in notice and tb.rebases == 1
-    notice = tb.follow_step(60 * S, 0, 100 * MS)  # steps went back: a new emulator run
+    shift = REBASE_TOLERANCE_NS + 1  # the emulator's clock moved by more than 1 s
+    assert tb.follow_step(1 * S + 200 * MS + shift, 2, 100 * MS) is None  # 1st and 2nd vote
+    assert tb.follow_step(1 * S + 300 * MS + shift, 3, 100 * MS) is None and tb.origin_ns == 1 * S
+    notice = tb.follow_step(1 * S + 400 * MS + shift, 4, 100 * MS)
+    assert notice is not None and "clock moved" in notice and "3 consecutive" in notice
+    assert (tb.origin_ns, tb.rebases, tb.ignored_steps) == (1 * S + shift, 1, 2)
+    for k in range(3):  # steps went back: a new emulator run, followed at its 3rd step
+        notice = tb.follow_step(60 * S + k * 100 * MS, k, 100 * MS)
     assert notice is not None and "new run" in notice and tb.origin_ns == 60 * S and tb.rebases == 2
+
+
+def test_a_forged_real_time_step_costs_nothing_and_is_counted() -> None:
+    """Chaos run finding: one CRC-valid SIM_Step with a random step number moved sim_time by
+    ~1e11 s and back at the next genuine step (the recorder then rejected the records)."""
+    tb = RunTimeBase()
+    for k in range(5):
+        tb.follow_step(10 * S + k * 100 * MS, 100 + k, 100 * MS)
+    origin = tb.origin_ns
+    assert tb.follow_step(10 * S + 520 * MS, 3_523_120_805, 100 * MS) is None  # forged, huge
+    assert tb.follow_step(10 * S + 540 * MS, 7, 100 * MS) is None  # forged, going back
+    for k in range(5, 10):  # the genuine steps go on as if nothing happened
+        assert tb.follow_step(10 * S + k * 100 * MS, 100 + k, 100 * MS) is None
+    assert (tb.origin_ns, tb.rebases, tb.ignored_steps, tb.last_step) == (origin, 0, 2, 109)
+    # forged steps interleaved with a genuine new run only delay it: k, k+1, k+2 must be consecutive
+    steps = [0, 2_956_491_328, 1, 2, 3]
+    notices = [tb.follow_step(90 * S + k * 100 * MS, k, 100 * MS) if k < 100 else
+               tb.follow_step(90 * S + 150 * MS, k, 100 * MS) for k in steps]
+    assert notices[:4] == [None] * 4 and notices[4] is not None and tb.origin_ns == 90 * S
 
 
 def test_lockstep_time_is_the_step_time_and_has_no_run_start() -> None:
@@ -109,6 +132,21 @@ def test_the_pure_lockstep_sends_lockstep_steps_byte_for_byte_as_before() -> Non
         d = CODEC.decode(f.arbitration_id, f.data)
         assert d.ok and d.fields["step_mode"] == STEP_MODE_LOCKSTEP and d.fields["step_number"] == k
         assert f.data[1] >> 4 == 0  # bits 12..15 zero, as in logs made before SIM_StepMode existed
+
+
+def test_gateway_sim_time_survives_a_forged_real_time_step() -> None:
+    pub = ListPublisher()
+    core = GatewayCore(CODEC, make_ems_config(), PLANT, GatewayConfig(epoch_offset_ns=EPOCH), pub)
+    for k in range(6):
+        t = 1 * S + k * 100 * MS
+        core.on_frame(t + 2 * MS, step_frame(10 + k, k % 16, 0))
+        if k == 3:  # a CRC-valid forged step, counter in sequence, a huge step number
+            core.on_frame(t + 3 * MS, step_frame(1_566_004_930, (k + 1) % 16, 0))
+        core.tick(t + 50 * MS)
+    times = [r["sim_time_s"] for r in pub.by_stream("gateway/ems")]
+    assert times == pytest.approx([1.05 + 0.1 * k for k in range(6)], abs=0.01)
+    assert not any("re-based" in e["text"] for e in pub.by_stream("gateway/event"))
+    assert core.time_base.ignored_steps == 1
 
 
 # -- the emulator in real time ---------------------------------------------------------------
