@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 export PYTHONDONTWRITEBYTECODE :=
 
-.PHONY: venv system-deps demo test test-docker test-vcan lint bench clean
+.PHONY: venv system-deps demo test test-docker test-vcan chaos lint bench clean
 
 venv: $(STAMP)
 
@@ -34,6 +34,7 @@ demo: venv
 # last lines say which lanes ran and which were skipped, and why.
 test: venv system-deps
 	$(BIN)/python -m pytest
+	@$(MAKE) --no-print-directory chaos CHAOS_S=60 CHAOS_OUT=out/chaos-lane
 	@if [ "$$CI" = "true" ]; then $(MAKE) --no-print-directory test-docker; fi
 	@if [ "$$CI" = "true" ]; then $(MAKE) --no-print-directory test-vcan; fi
 	@echo "lanes: pytest ran (skipped tests, if any, are listed above with their reasons)"
@@ -52,6 +53,17 @@ test-vcan: venv
 # .rrd; lint the Dockerfile and validate compose (docker/README.md).
 test-docker: venv
 	bash docker/test_docker.sh
+
+# Chaos run (docs/FAULTS.md "Chaos run"): recorder, gateway and emulator in real time on
+# udp_multicast while a seeded scheduler injects every fault kind at least once (kills and
+# restarts, SIGTERM, link flaps, floods, a full log disk, poisoned zenoh samples); prints the
+# seed and a table of faults and reactions; exits 1 on any violation. Replay a run with
+# `make chaos CHAOS_SEED=N CHAOS_S=S`. `make test` runs the 60 s form.
+CHAOS_S ?= 300
+CHAOS_SEED ?=
+CHAOS_OUT ?= out/chaos
+chaos: venv
+	$(BIN)/python tests/hil/chaos_run.py $(CHAOS_OUT) --duration-s $(CHAOS_S) $(if $(CHAOS_SEED),--seed $(CHAOS_SEED))
 
 # ruff and mypy over the whole tree, configured in pyproject.toml (also .pre-commit-config.yaml)
 lint: venv

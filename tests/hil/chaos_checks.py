@@ -36,6 +36,7 @@ from runtime.bus import read_log
 from vehicle.params import load_plant_params
 
 PERIOD_S = 0.1
+S = 1_000_000_000
 MODE_STARTUP, MODE_FAULT = 0, 4  # EMS_Mode value table
 LOAD_ALLOWANCE_S = 2.0
 _GW, _MODE = GatewayConfig(), ModeConfig()
@@ -55,8 +56,10 @@ TICK_GAP_BOUND_S = PERIOD_S + LOAD_ALLOWANCE_S
 # (DEFAULT_CONFIG.json5: connect/retry period_init_ms 1000, doubling, period_max_ms 4000)
 RECONNECT_BOUND_S = 4.0 + LOAD_ALLOWANCE_S
 SETTLE_S = max(RECOVERY_BOUND_S, APU_OFF_BOUND_S)  # quiet time after each fault (recorder: RECONNECT)
-MATCH_TOLERANCE_NS = 20_000_000  # a recorded tick vs the listener's kernel time of its frame
-S = 1_000_000_000
+# a recorded tick vs the listener's kernel time of its frame: half a period is unambiguous (ticks
+# are 100 ms apart) and covers the delay from the gateway's stamp to the send under load
+# (23-36 ms measured during a 17k frames/s flood)
+MATCH_TOLERANCE_NS = int(PERIOD_S * S / 2)
 MANDATORY_KINDS = {("kill", "gateway"), ("kill", "emulator"), ("kill", "recorder"), ("term", None),
                    ("flap", None), ("flood", None), ("disk_full", None), ("poison", None)}
 
@@ -225,6 +228,29 @@ def fault_rows(f: dict[str, Any], bus: Bus, t_run: int, until_ns: int) -> list[R
     return rows
 
 
+def poison_row(out: Path, info: dict[str, Any], f: dict[str, Any], t_run: int) -> Row:
+    """The recorder that was listening lived through the poison and counted every sample as
+    rejected (its summary line; a recorder killed later wrote none)."""
+    import re
+
+    t0, t1 = int(f["t0_ns"]), int(f["t1_ns"])
+    alive = [(name, v) for name, v in info["incarnations"].items() if v["role"] == "recorder"
+             and v["started_ns"] < t0 and v.get("stopped_ns", 2**62) > t1]
+    t_s = (t0 - t_run) / S
+    if not alive:
+        return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", "no recorder alive through it",
+                   f"{f['sent']} rejected", False)
+    name, inc = alive[0]
+    text = (out / f"{name}.out").read_text(errors="replace") if (out / f"{name}.out").is_file() else ""
+    m = re.search(r"(\d+) undecodable", text)
+    if m is None:
+        return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", f"{name} lived; no summary "
+                   f"({inc.get('signal', 'no signal')})", f"{f['sent']} rejected", inc.get("signal") == "SIGKILL")
+    rejected = int(m.group(1))
+    return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", f"{name}: {rejected} samples rejected "
+               f"of {f['sent']} poisoned", f">= {f['sent']} rejected", rejected >= int(f["sent"]))
+
+
 def rrd_verify(path: Path) -> bool:
     rerun = str(Path(sys.executable).parent / "rerun")
     return subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True, timeout=300).returncode == 0
@@ -318,6 +344,8 @@ def judge(out: Path) -> list[Row]:
     ends = [int(f["t0_ns"]) for f in faults[1:]] + [int(info.get("end_ns", 2**62))]
     for f, until in zip(faults, ends, strict=True):
         rows += fault_rows(f, bus, t_run, until)
+        if f["kind"] == "poison" and "sent" in f:
+            rows.append(poison_row(out, info, f, t_run))
     seen = {(f["kind"], f["target"]) for f in faults if not f.get("skipped")} | \
            {(f["kind"], None) for f in faults if not f.get("skipped")}
     missing = sorted(f"{k}:{t or '*'}" for k, t in MANDATORY_KINDS - seen)

@@ -3,7 +3,7 @@
     chaos_inject.py flood  --group G --port P --rate-hz 10000 --duration-s 2 --seed N
     chaos_inject.py poison --zenoh-port Z --rig R --samples 400 --duration-s 2 --seed N
 
-``flood``: frames on the udp_multicast bus at ``--rate-hz`` (paced in 1 ms bursts), half of
+``flood``: frames on the udp_multicast bus at ``--rate-hz`` (paced: every 1 ms what is due), half of
 them random (any 11-bit id but the gateway's own two, 0-8 random bytes), half CRC-valid
 garbage on the emulator's ids (SIM_Step included): random bytes 1..7 with byte 0 set so the
 E2E check passes, a random alive counter. The gateway's own ids (EMS_ApuDemand, EMS_Status)
@@ -66,24 +66,20 @@ def run_flood(args: argparse.Namespace) -> int:
     import can
 
     rng = random.Random(args.seed)
-    pool = flood_pool(rng)
+    pool = [can.Message(arbitration_id=a, data=d, is_extended_id=False) for a, d in flood_pool(rng)]
     bus = can.Bus(interface="udp_multicast", channel=args.group, port=args.port, hop_limit=0)
     sent = errors = 0
-    burst = max(1, round(args.rate_hz / 1000.0))  # frames per 1 ms slot
     t0 = time.monotonic()
     t0_ns = time.time_ns()
     try:
         while (elapsed := time.monotonic() - t0) < args.duration_s:
-            due = int(elapsed * args.rate_hz)
+            due = int(elapsed * args.rate_hz)  # paced: whatever is due now, then a 1 ms nap
             while sent + errors < due:
-                arbitration_id, data = pool[(sent + errors) % len(pool)]
                 try:
-                    bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+                    bus.send(pool[(sent + errors) % len(pool)])
                     sent += 1
                 except can.CanError:
                     errors += 1
-                if (sent + errors) % burst == 0:
-                    break
             time.sleep(0.001)
     finally:
         t1_ns = time.time_ns()

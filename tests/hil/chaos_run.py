@@ -69,10 +69,18 @@ BASELINE_S = 5.0  # undisturbed control before the first fault and after the las
 FLUSH_S = 1.0  # the recorder's --flush-s: what a kill -9 may lose
 
 
+class ChaosLane(Lane):
+    """rt_lane's process launcher, its timeline printed as ``chaos:`` lines."""
+
+    def event(self, text: str) -> None:
+        self.events.append((time.time(), text))
+        print(f"chaos: {text}", flush=True)
+
+
 class Chaos:
     def __init__(self, out: Path, info: dict[str, Any], rng: random.Random) -> None:
         self.out, self.info, self.rng = out, info, rng
-        self.lane = Lane(out, info)
+        self.lane = ChaosLane(out, info)
         self.count = dict.fromkeys(ROLES, 0)
         self.current: dict[str, str] = {}
         self.faults: list[dict[str, Any]] = []
