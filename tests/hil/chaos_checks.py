@@ -262,8 +262,8 @@ def recording_rows(out: Path, info: dict[str, Any], bus: Bus, t_run: int) -> lis
     from dashboards.readback import load_store, read_scalars
 
     rows: list[Row] = []
-    gw: list[np.ndarray] = []
-    plant: list[np.ndarray] = []
+    gw: list[tuple[np.ndarray, np.ndarray]] = []  # (bus_time ns, step) per part
+    plant: list[tuple[np.ndarray, np.ndarray]] = []
     notes: list[str] = []
     ok = True
     for inc in sorted(info["incarnations"].values(), key=lambda v: (v["role"], v["n"])):
@@ -281,8 +281,8 @@ def recording_rows(out: Path, info: dict[str, Any], bus: Bus, t_run: int) -> lis
         ok &= verified
         if verified:
             store = load_store(path)
-            gw.append(read_scalars(store, "/gateway/status/step", index="bus_time")[0])
-            plant.append(read_scalars(store, "/plant/status/step", index="bus_time")[0])
+            gw.append(read_scalars(store, "/gateway/status/step", index="bus_time"))
+            plant.append(read_scalars(store, "/plant/status/step", index="bus_time"))
     rows.append(Row("recording", "recorder", 0.0, "every part readable", "; ".join(notes), "rrd verify", ok))
     windows: list[tuple[int, int]] = []  # (from, to) of each recording gap that is a fault's
     windows_plant: list[tuple[int, int]] = []
@@ -297,24 +297,54 @@ def recording_rows(out: Path, info: dict[str, Any], bus: Bus, t_run: int) -> lis
             (windows if f["target"] == "gateway" else windows_plant).append(w)
     end = int(info.get("end_ns", 0)) or int(bus.status_ns[-1])
     start = min(int(v["ready_ns"]) for v in info["incarnations"].values())
-    plant_tx = plant_step_times(out)
-    for what, expected, recorded, excluded in (("gateway ticks", bus.status_ns, gw, windows),
-                                               ("plant steps", plant_tx, plant, windows_plant)):
-        keep = (expected > start) & (expected < end)
-        for a, b in excluded:
-            keep &= ~((expected >= a) & (expected <= b))
-        want = expected[keep]
-        have = np.sort(np.concatenate(recorded)) if recorded else np.zeros(0, dtype=np.int64)
-        missing = want
-        if len(have) and len(want):
-            idx = np.clip(np.searchsorted(have, want), 1, max(1, len(have) - 1))
-            near = np.minimum(np.abs(have[idx] - want), np.abs(have[idx - 1] - want))
-            missing = want[near > MATCH_TOLERANCE_NS]
+    for what, expected, recorded, excluded, holes in (
+            ("gateway ticks", bus.status_ns, gw, windows, True),
+            ("plant steps", plant_step_times(out), plant, windows_plant, False)):
+        rec_ns = np.concatenate([r[0] for r in recorded]) if recorded else np.zeros(0, dtype=np.int64)
+        rec_step = np.concatenate([r[1] for r in recorded]) if recorded else np.zeros(0)
+        checked, missing = unrecorded(expected, rec_ns, rec_step if holes else None, excluded, start, end)
         first = f", first at {(int(missing[0]) - t_run) / S:.1f} s" if len(missing) else ""
         rows.append(Row("recording", "recorder", 0.0, f"{what} recorded outside fault windows",
-                        f"{len(want) - len(missing)} of {len(want)} ({len(excluded)} windows excluded){first}",
-                        "all", len(want) > 0 and not len(missing)))
+                        f"{checked - len(missing)} of {checked} ({len(excluded)} windows excluded){first}",
+                        "all", checked > 0 and not len(missing)))
     return rows
+
+
+def unrecorded(expected: np.ndarray, rec_ns: np.ndarray, rec_step: np.ndarray | None,
+               windows: Sequence[tuple[int, int]], start: int, end: int) -> tuple[int, np.ndarray]:
+    """(how many expected times outside the windows were checked, those no recording holds).
+
+    Missing is a time with no recorded row within :data:`MATCH_TOLERANCE_NS` (the gateway's own
+    stamp and the listener's kernel time of its frame differ by up to ~50 ms in a flood, so for
+    the gateway the nearest-time match is coarse: 1.5 ticks) and, with ``rec_step``, each hole
+    in a recorded step sequence (k, then k + n with n > 1: the n - 1 ticks between, placed
+    evenly in time) outside the windows; a restart starts a new, lower sequence.
+    """
+    def outside(t: np.ndarray) -> np.ndarray:
+        keep = (t > start) & (t < end)
+        for a, b in windows:
+            keep &= ~((t >= a) & (t <= b))
+        return keep
+
+    want = expected[outside(expected)]
+    order = np.argsort(rec_ns, kind="stable")
+    have = rec_ns[order].astype(np.int64)
+    tol = MATCH_TOLERANCE_NS if rec_step is None else int(1.5 * PERIOD_S * S)
+    missing = want
+    if len(have) and len(want):
+        idx = np.clip(np.searchsorted(have, want), 1, max(1, len(have) - 1))
+        near = np.minimum(np.abs(have[idx] - want), np.abs(have[idx - 1] - want))
+        missing = want[near > tol]
+    if rec_step is not None and len(have) > 1:
+        steps = np.asarray(rec_step, dtype=np.float64)[order]
+        jumps = np.diff(steps)
+        lost = []
+        for i in np.flatnonzero(jumps > 1):
+            n = int(jumps[i])
+            lost += [int(have[i] + (have[i + 1] - have[i]) * j / n) for j in range(1, n)]
+        lost_ns = np.asarray(lost, dtype=np.int64)
+        missing = np.union1d(missing, lost_ns[outside(lost_ns)])
+    return len(want), np.sort(missing)
 
 
 def plant_step_times(out: Path) -> np.ndarray:

@@ -96,3 +96,23 @@ def test_max_gap_counts_the_edges_of_the_window() -> None:
     times = np.asarray([T0 + 1 * S, T0 + 2 * S], dtype=np.int64)
     assert cc.max_gap_s(times, T0, T0 + 2500 * MS) == 1.0
     assert cc.max_gap_s(times, T0 + 2100 * MS, T0 + 5 * S) == 2.9
+
+
+def test_unrecorded_finds_holes_in_the_step_sequence_and_stretches_without_rows() -> None:
+    bus_ns = T0 + np.arange(50, dtype=np.int64) * 100 * MS + 30 * MS  # the listener: 30 ms late
+    steps = np.arange(50, dtype=np.float64)
+    rec_ns = T0 + np.arange(50, dtype=np.int64) * 100 * MS
+    checked, missing = cc.unrecorded(bus_ns, rec_ns, steps, [], T0, T0 + 10 * S)
+    assert (checked, len(missing)) == (50, 0)
+    keep = np.ones(50, dtype=bool)
+    keep[20] = False  # one tick lost: a hole 19 -> 21
+    checked, missing = cc.unrecorded(bus_ns, rec_ns[keep], steps[keep], [], T0, T0 + 10 * S)
+    assert checked == 50 and list(missing) == [T0 + 2 * S]
+    keep[30:45] = False  # the recording stops for 1.5 s (and resumes with a restarted gateway)
+    restarted = np.where(np.arange(50) >= 45, steps - 45, steps)
+    _, missing = cc.unrecorded(bus_ns, rec_ns[keep], restarted[keep], [], T0, T0 + 10 * S)
+    assert len(missing) >= 14  # the stretch is seen on the bus even where no step hole shows it
+    # inside a fault window nothing is required
+    window = [(T0 + 1900 * MS, T0 + 4600 * MS)]
+    checked, missing = cc.unrecorded(bus_ns, rec_ns[keep], restarted[keep], window, T0, T0 + 10 * S)
+    assert checked == 50 - 27 and len(missing) == 0
