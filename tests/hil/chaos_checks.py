@@ -61,7 +61,7 @@ SETTLE_S = max(RECOVERY_BOUND_S, APU_OFF_BOUND_S)  # quiet time after each fault
 # (23-36 ms measured during a 17k frames/s flood)
 MATCH_TOLERANCE_NS = int(PERIOD_S * S / 2)
 MANDATORY_KINDS = {("kill", "gateway"), ("kill", "emulator"), ("kill", "recorder"), ("term", None),
-                   ("flap", None), ("flood", None), ("disk_full", None), ("poison", None)}
+                   ("flap", "emulator"), ("flap", "gateway"), ("flood", None), ("disk_full", None), ("poison", None)}
 
 
 @dataclass(frozen=True)

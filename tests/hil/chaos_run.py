@@ -11,7 +11,7 @@ Fault kinds (each at least once per run, in a seeded order, then seeded extras w
 - ``kill``: SIGKILL of the gateway, of the emulator and of the recorder (all three), a seeded
   down time (0.5-2 s), then a restart (a new incarnation ``<role>.<n>`` with its own files);
 - ``term``: SIGTERM of one process (seeded), awaited, then a restart;
-- ``flap``: the emulator's or the gateway's link gone for 1-3 s: the process is paused with
+- ``flap``: the emulator's and the gateway's link (each) gone for 1-3 s: the process is paused with
   SIGSTOP and resumed with SIGCONT (udp_multicast has no interface to take down without root;
   to the others a paused node is a node whose frames stop and whose inbox overflows);
 - ``flood``: ``chaos_inject.py flood`` at 17k frames/s for 1.5-3 s (2x a saturated 1 Mbit/s bus):
@@ -58,8 +58,8 @@ from rt_lane import (
 
 ROLES = ("recorder", "gateway", "emulator")
 MANDATORY: tuple[tuple[str, str | None], ...] = (
-    ("kill", "gateway"), ("kill", "emulator"), ("kill", "recorder"), ("term", None), ("flap", None),
-    ("flood", "bus"), ("disk_full", "log disk"), ("poison", "recorder"))
+    ("kill", "gateway"), ("kill", "emulator"), ("kill", "recorder"), ("term", None), ("flap", "emulator"),
+    ("flap", "gateway"), ("flood", "bus"), ("disk_full", "log disk"), ("poison", "recorder"))
 EXTRA_KINDS = ("kill", "term", "flap", "flood", "poison", "disk_full")
 FLAP_TARGETS = ("emulator", "gateway")
 LOG_DISK_SIZE = "16m"
