@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rt_data import CODEC, IDS, MODE_CD, MODE_CS, REPO, SHUTDOWN_BIT
+from chaos_time import ClockMap
+from rt_data import CODEC, IDS, MODE_CD, MODE_CS, SHUTDOWN_BIT
 
 from gateway.config import GatewayConfig
 from gateway.mode import ModeConfig
@@ -50,15 +50,17 @@ SHUTDOWN_BOUND_S = PERIOD_S + LOAD_ALLOWANCE_S
 # the emulator obeys a demand through 3 more steps (row 22), then ramps the APU down from at
 # most max power at the slew limit to off
 APU_OFF_BOUND_S = (4 + 1) * PERIOD_S + _APU.max_power_w / _APU.slew_limit_w_per_s + LOAD_ALLOWANCE_S
+# a process that loses the CPU this long can make an input stale at the next tick: the frame
+# is up to one period old when the stall begins, stale beyond timeout_periods
+STALL_S = (_GW.timeout_periods - 1) * PERIOD_S
 # ticks go on through faults outside the control path (disk, recorder, zenoh, flood)
 TICK_GAP_BOUND_S = PERIOD_S + LOAD_ALLOWANCE_S
 # a restarted recorder is found again by the zenoh peers' connect retry: zenoh's defaults
 # (DEFAULT_CONFIG.json5: connect/retry period_init_ms 1000, doubling, period_max_ms 4000)
 RECONNECT_BOUND_S = 4.0 + LOAD_ALLOWANCE_S
 SETTLE_S = max(RECOVERY_BOUND_S, APU_OFF_BOUND_S)  # quiet time after each fault (recorder: RECONNECT)
-# a recorded tick vs the listener's kernel time of its frame: half a period is unambiguous (ticks
-# are 100 ms apart) and covers the delay from the gateway's stamp to the send under load
-# (23-36 ms measured during a 17k frames/s flood)
+# a recorded row vs the expected frame, both on the monotonic timeline (chaos_time.py): half a
+# period is unambiguous (ticks are 100 ms apart)
 MATCH_TOLERANCE_NS = int(PERIOD_S * S / 2)
 MANDATORY_KINDS = {("kill", "gateway"), ("kill", "emulator"), ("kill", "recorder"), ("term", None),
                    ("flap", "emulator"), ("flap", "gateway"), ("flood", None), ("disk_full", None), ("poison", None)}
@@ -83,11 +85,13 @@ class Bus:
     mode: np.ndarray
     fault_bits: np.ndarray
     log_fault: np.ndarray
-    tick_ns: np.ndarray  # EMS_Status times from the listener and the gateways' own logs
-    apu_ns: np.ndarray  # the emulators' own APU_Status frames
+    tick_ns: np.ndarray  # EMS_Status times (the listener's)
+    apu_ns: np.ndarray  # APU_Status frames on the bus
     apu_w: np.ndarray
     demand_problems: list[str]
     demands: int
+    by_data: dict[int, dict[bytes, np.ndarray]] = field(default_factory=dict)  # id -> data -> times
+    pack_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # BMS_PackStatus
 
 
 def in_control(mode: int) -> bool:
@@ -110,6 +114,33 @@ def back_in_control(bus: Bus, ready_ns: int, until_ns: int) -> int | None:
     if not len(bad):
         return int(times[0])
     return int(times[bad[-1] + 1]) if bad[-1] + 1 < len(times) else None
+
+
+def lapses(bus: Bus, t0_ns: int, t1_ns: int) -> tuple[int, float, int]:
+    """Ticks of [t0, t1) not in CD/CS: (how many, the longest stall before them, how many are
+    unexplained). A lapse is explained when a stall of the gateway's ticks or of the plant's
+    frames longer than :data:`STALL_S` ended at most 0.5 s before it began (an input then
+    turns stale: the defined reaction to a process that lost the CPU) and control was back
+    within :data:`RECOVERY_BOUND_S` of its start: a full disk, a dead recorder or poisoned
+    samples must not cause a lapse themselves, but load on a 2-core machine may."""
+    window = np.flatnonzero((bus.status_ns >= t0_ns) & (bus.status_ns < t1_ns))
+    bad = [int(i) for i in window if not in_control(int(bus.mode[i]))]
+    worst, unexplained = 0.0, 0
+    runs: list[list[int]] = []
+    for i in bad:
+        if runs and i == runs[-1][-1] + 1:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    for run in runs:
+        first, last = int(bus.status_ns[run[0]]), int(bus.status_ns[run[-1]])
+        before = first - S // 2
+        stall = max(max_gap_s(bus.tick_ns[bus.tick_ns < first], before, first - 1),
+                    max_gap_s(bus.pack_ns, before, first), 0.0)
+        worst = max(worst, stall)
+        if not (stall > STALL_S and (last - first) / S <= RECOVERY_BOUND_S):
+            unexplained += len(run)
+    return len(bad), worst, unexplained
 
 
 def max_gap_s(times: np.ndarray, t0_ns: int, t1_ns: int) -> float:
@@ -142,37 +173,36 @@ def check_demands(demand: Sequence[tuple[int, bytes]], status: Sequence[tuple[in
     return problems
 
 
-def load_bus(out: Path, max_w: float) -> Bus:
-    frames = list(read_log(out / "bus.log"))
-    demand = [(f.t_ns, f.data) for f in frames if f.arbitration_id == IDS["EMS_ApuDemand"]]
-    status_raw = [(f.t_ns, CODEC.decode(IDS["EMS_Status"], f.data)) for f in frames
-                  if f.arbitration_id == IDS["EMS_Status"]]
+def load_bus(out: Path, max_w: float, clock: ClockMap) -> Bus:
+    """The listener's frames, times on the monotonic timeline (chaos_time.py)."""
+    raw = list(read_log(out / "bus.log"))
+    mono = clock.to_mono(np.asarray([f.t_ns for f in raw], dtype=np.int64)) if raw else np.zeros(0, np.int64)
+    frames = [(int(t), f.arbitration_id, bytes(f.data)) for t, f in zip(mono, raw, strict=True)]
+    demand = [(t, d) for t, i, d in frames if i == IDS["EMS_ApuDemand"]]
+    status_raw = [(t, CODEC.decode(i, d)) for t, i, d in frames if i == IDS["EMS_Status"]]
     status = [(t, d) for t, d in status_raw if d.ok]
     problems = [f"{len(status_raw) - len(status)} EMS_Status frames do not decode"] if len(status) < len(status_raw) else []
     problems += check_demands(demand, [(t, int(d.fields["ems_mode"])) for t, d in status], max_w)
-    own_ticks: list[int] = []
     apu: list[tuple[int, float]] = []
-    for path in sorted(out.glob("gateway.*.log")) + sorted(out.glob("emulator.*.log")):
-        try:
-            for f in read_log(path):
-                if f.is_rx:
-                    continue
-                if f.arbitration_id == IDS["EMS_Status"]:
-                    own_ticks.append(f.t_ns)
-                elif f.arbitration_id == IDS["APU_Status"]:
-                    d = CODEC.decode(f.arbitration_id, f.data)
-                    apu.append((f.t_ns, float(d.fields["gen_current_a"]) * float(d.fields["dc_bus_voltage_v"])))
-        except Exception:  # noqa: BLE001 -- a log cut by kill -9 or a full disk: what was read counts
-            continue
-    apu.sort()
-    return Bus(status_ns=np.asarray([t for t, _ in status], dtype=np.int64),
+    for t, i, data in frames:
+        if i == IDS["APU_Status"]:
+            d = CODEC.decode(i, data)
+            if d.ok:
+                apu.append((t, float(d.fields["gen_current_a"]) * float(d.fields["dc_bus_voltage_v"])))
+    by_data: dict[int, dict[bytes, list[int]]] = {IDS["EMS_Status"]: {}, IDS["BMS_PackStatus"]: {}}
+    for t, i, data in frames:
+        if i in by_data:
+            by_data[i].setdefault(data, []).append(t)
+    status_ns = np.asarray([t for t, _ in status], dtype=np.int64)
+    return Bus(status_ns=status_ns,
                mode=np.asarray([int(d.fields["ems_mode"]) for _, d in status], dtype=np.int64),
                fault_bits=np.asarray([int(d.fields["fault_bits"]) for _, d in status], dtype=np.int64),
                log_fault=np.asarray([int(d.fields["log_fault"]) for _, d in status], dtype=np.int64),
-               tick_ns=np.sort(np.asarray([t for t, _ in status] + own_ticks, dtype=np.int64)),
-               apu_ns=np.asarray([t for t, _ in apu], dtype=np.int64),
-               apu_w=np.asarray([w for _, w in apu], dtype=np.float64),
-               demand_problems=problems, demands=len(demand))
+               tick_ns=status_ns, apu_ns=np.asarray([t for t, _ in apu], dtype=np.int64),
+               apu_w=np.asarray([w for _, w in apu], dtype=np.float64), demand_problems=problems,
+               demands=len(demand), pack_ns=np.asarray(sorted(t for t, i, _ in frames if i == IDS["BMS_PackStatus"]),
+                                                       dtype=np.int64), by_data={i: {k: np.asarray(sorted(v), dtype=np.int64) for k, v in m.items()}
+                                             for i, m in by_data.items()})
 
 
 def latency_row(f: dict[str, Any], t_s: float, check: str, at: int | None, since: int, bound_s: float,
@@ -210,10 +240,11 @@ def fault_rows(f: dict[str, Any], bus: Bus, t_run: int, until_ns: int) -> list[R
                                 f" after {'restart' if kind in ('kill', 'term') else 'the fault ended'}"))
     if not inputs_lost and target != "gateway":  # outside the control path: control must not notice
         gap = max_gap_s(bus.tick_ns, t0, min(until_ns, t1 + int(SETTLE_S * S)))
-        window = (bus.status_ns >= t0) & (bus.status_ns < until_ns)
-        lost = int(np.count_nonzero(~np.isin(bus.mode[window], (MODE_CD, MODE_CS))))
-        rows.append(Row(kind, target, t_s, "control unaffected", f"max tick gap {gap:.2f} s, {lost} ticks not CD/CS",
-                        f"<= {TICK_GAP_BOUND_S:.2f} s, 0", gap <= TICK_GAP_BOUND_S and lost == 0))
+        lost, stall, unexplained = lapses(bus, t0, until_ns)
+        note = f", {lost} ticks not CD/CS" + (f" after a {stall:.2f} s stall (load)" if lost and not unexplained
+                                              else f", {unexplained} unexplained" if lost else "")
+        rows.append(Row(kind, target, t_s, "control unaffected", f"max tick gap {gap:.2f} s{note}",
+                        f"<= {TICK_GAP_BOUND_S:.2f} s, 0 unexplained", gap <= TICK_GAP_BOUND_S and not unexplained))
     if kind == "flood":
         gap = max_gap_s(bus.tick_ns, t0, t1)
         rows.append(Row(kind, target, t_s, "ticks during flood", f"{f.get('rate_hz', 0):.0f} frames/s for "
@@ -228,139 +259,17 @@ def fault_rows(f: dict[str, Any], bus: Bus, t_run: int, until_ns: int) -> list[R
     return rows
 
 
-def poison_row(out: Path, info: dict[str, Any], f: dict[str, Any], t_run: int) -> Row:
-    """The recorder that was listening lived through the poison and counted every sample as
-    rejected (its summary line; a recorder killed later wrote none)."""
-    import re
-
-    t0, t1 = int(f["t0_ns"]), int(f["t1_ns"])
-    alive = [(name, v) for name, v in info["incarnations"].items() if v["role"] == "recorder"
-             and v["started_ns"] < t0 and v.get("stopped_ns", 2**62) > t1]
-    t_s = (t0 - t_run) / S
-    if not alive:
-        return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", "no recorder alive through it",
-                   f"{f['sent']} rejected", False)
-    name, inc = alive[0]
-    text = (out / f"{name}.out").read_text(errors="replace") if (out / f"{name}.out").is_file() else ""
-    m = re.search(r"(\d+) undecodable", text)
-    if m is None:
-        return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", f"{name} lived; no summary "
-                   f"({inc.get('signal', 'no signal')})", f"{f['sent']} rejected", inc.get("signal") == "SIGKILL")
-    rejected = int(m.group(1))
-    return Row(f["kind"], f["target"], t_s, "recorder lived, rejected all", f"{name}: {rejected} samples rejected "
-               f"of {f['sent']} poisoned", f">= {f['sent']} rejected", rejected >= int(f["sent"]))
-
-
-def rrd_verify(path: Path) -> bool:
-    rerun = str(Path(sys.executable).parent / "rerun")
-    return subprocess.run([rerun, "rrd", "verify", str(path)], capture_output=True, timeout=300).returncode == 0
-
-
-def recording_rows(out: Path, info: dict[str, Any], bus: Bus, t_run: int) -> list[Row]:
-    """Every part readable (a killed recorder's repaired by ``hil record --repair``), and every
-    gateway tick and plant step outside the recording's fault windows recorded."""
-    from dashboards.readback import load_store, read_scalars
-
-    rows: list[Row] = []
-    gw: list[tuple[np.ndarray, np.ndarray]] = []  # (bus_time ns, step) per part
-    plant: list[tuple[np.ndarray, np.ndarray]] = []
-    notes: list[str] = []
-    ok = True
-    for inc in sorted(info["incarnations"].values(), key=lambda v: (v["role"], v["n"])):
-        if inc["role"] != "recorder":
-            continue
-        path = out / f"run.{inc['n']}.rrd"
-        verified = path.is_file() and rrd_verify(path)
-        if not verified and inc.get("signal") == "SIGKILL" and path.is_file():
-            hil = str(Path(sys.executable).parent / "hil")
-            subprocess.run([hil, "record", "--repair", str(path)], capture_output=True, timeout=300, cwd=REPO)
-            verified = rrd_verify(path)
-            notes.append(f"{path.name} repaired: {'verifies' if verified else 'still fails'}")
-        else:
-            notes.append(f"{path.name} {'verifies' if verified else 'FAILS verify'}")
-        ok &= verified
-        if verified:
-            store = load_store(path)
-            gw.append(read_scalars(store, "/gateway/status/step", index="bus_time"))
-            plant.append(read_scalars(store, "/plant/status/step", index="bus_time"))
-    rows.append(Row("recording", "recorder", 0.0, "every part readable", "; ".join(notes), "rrd verify", ok))
-    windows: list[tuple[int, int]] = []  # (from, to) of each recording gap that is a fault's
-    windows_plant: list[tuple[int, int]] = []
-    for f in info["faults"]:
-        if f["kind"] in ("kill", "term") and f["target"] == "recorder":
-            lose = int((info["flush_s"] + PERIOD_S) * S) if f["kind"] == "kill" else 0
-            w = (int(f["t0_ns"]) - lose, int(f["ready_ns"]) + int(RECONNECT_BOUND_S * S))
-            windows.append(w)
-            windows_plant.append(w)
-        elif f["kind"] in ("kill", "term") and f["target"] in ("gateway", "emulator"):
-            w = (int(f["t0_ns"]), int(f["ready_ns"]) + int(LOAD_ALLOWANCE_S * S))
-            (windows if f["target"] == "gateway" else windows_plant).append(w)
-    end = int(info.get("end_ns", 0)) or int(bus.status_ns[-1])
-    start = min(int(v["ready_ns"]) for v in info["incarnations"].values())
-    for what, expected, recorded, excluded, holes in (
-            ("gateway ticks", bus.status_ns, gw, windows, True),
-            ("plant steps", plant_step_times(out), plant, windows_plant, False)):
-        rec_ns = np.concatenate([r[0] for r in recorded]) if recorded else np.zeros(0, dtype=np.int64)
-        rec_step = np.concatenate([r[1] for r in recorded]) if recorded else np.zeros(0)
-        checked, missing = unrecorded(expected, rec_ns, rec_step if holes else None, excluded, start, end)
-        first = f", first at {(int(missing[0]) - t_run) / S:.1f} s" if len(missing) else ""
-        rows.append(Row("recording", "recorder", 0.0, f"{what} recorded outside fault windows",
-                        f"{checked - len(missing)} of {checked} ({len(excluded)} windows excluded){first}",
-                        "all", checked > 0 and not len(missing)))
-    return rows
-
-
-def unrecorded(expected: np.ndarray, rec_ns: np.ndarray, rec_step: np.ndarray | None,
-               windows: Sequence[tuple[int, int]], start: int, end: int) -> tuple[int, np.ndarray]:
-    """(how many expected times outside the windows were checked, those no recording holds).
-
-    Missing is a time with no recorded row within :data:`MATCH_TOLERANCE_NS` (the gateway's own
-    stamp and the listener's kernel time of its frame differ by up to ~50 ms in a flood, so for
-    the gateway the nearest-time match is coarse: 1.5 ticks) and, with ``rec_step``, each hole
-    in a recorded step sequence (k, then k + n with n > 1: the n - 1 ticks between, placed
-    evenly in time) outside the windows; a restart starts a new, lower sequence.
-    """
-    def outside(t: np.ndarray) -> np.ndarray:
-        keep = (t > start) & (t < end)
-        for a, b in windows:
-            keep &= ~((t >= a) & (t <= b))
-        return keep
-
-    want = expected[outside(expected)]
-    order = np.argsort(rec_ns, kind="stable")
-    have = rec_ns[order].astype(np.int64)
-    tol = MATCH_TOLERANCE_NS if rec_step is None else int(1.5 * PERIOD_S * S)
-    missing = want
-    if len(have) and len(want):
-        idx = np.clip(np.searchsorted(have, want), 1, max(1, len(have) - 1))
-        near = np.minimum(np.abs(have[idx] - want), np.abs(have[idx - 1] - want))
-        missing = want[near > tol]
-    if rec_step is not None and len(have) > 1:
-        steps = np.asarray(rec_step, dtype=np.float64)[order]
-        jumps = np.diff(steps)
-        lost = []
-        for i in np.flatnonzero(jumps > 1):
-            n = int(jumps[i])
-            lost += [int(have[i] + (have[i + 1] - have[i]) * j / n) for j in range(1, n)]
-        lost_ns = np.asarray(lost, dtype=np.int64)
-        missing = np.union1d(missing, lost_ns[outside(lost_ns)])
-    return len(want), np.sort(missing)
-
-
-def plant_step_times(out: Path) -> np.ndarray:
-    times: list[int] = []
-    for path in sorted(out.glob("emulator.*.log")):
-        try:
-            times += [f.t_ns for f in read_log(path) if not f.is_rx and f.arbitration_id == IDS["BMS_PackStatus"]]
-        except Exception:  # noqa: BLE001 -- a log cut by kill -9: what was read counts
-            continue
-    return np.sort(np.asarray(times, dtype=np.int64))
-
-
 def judge(out: Path) -> list[Row]:
     info = json.loads((out / "chaos.json").read_text())
+    clock = ClockMap(info.get("clock", []))
+    for item in [*info.get("faults", []), *info.get("incarnations", {}).values()]:
+        for key in ("t0_ns", "t1_ns", "ready_ns", "started_ns", "stopped_ns"):
+            if key in item:
+                item[key] = clock.scalar(int(item[key]))
+    if "end_ns" in info:
+        info["end_ns"] = clock.scalar(int(info["end_ns"]))
     max_w = float(_APU.max_power_w)
-    bus = load_bus(out, max_w)
+    bus = load_bus(out, max_w, clock)
     t_run = min(int(v["ready_ns"]) for v in info["incarnations"].values()) if info.get("incarnations") else 0
     rows = [Row("run", "all", 0.0, "ran to the end", info.get("failure", "yes"), "no failure", "failure" not in info)]
     bad_rc = {n: (info["rc"].get(n), v["expected_rc"]) for n, v in info.get("incarnations", {}).items()
@@ -372,6 +281,8 @@ def judge(out: Path) -> list[Row]:
                     f"[0, {max_w:.0f}] W, finite; 0 W off in Startup/Fault", bus.demands > 0 and not bus.demand_problems))
     faults = info.get("faults", [])
     ends = [int(f["t0_ns"]) for f in faults[1:]] + [int(info.get("end_ns", 2**62))]
+    from chaos_recording import poison_row, recording_rows  # it builds on this module's rows
+
     for f, until in zip(faults, ends, strict=True):
         rows += fault_rows(f, bus, t_run, until)
         if f["kind"] == "poison" and "sent" in f:

@@ -39,6 +39,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -85,6 +86,7 @@ class Chaos:
         self.current: dict[str, str] = {}
         self.faults: list[dict[str, Any]] = []
         self.incarnations: dict[str, dict[str, Any]] = {}
+        self.clock: list[tuple[int, int]] = []  # (monotonic ns, real-time ns) samples
         self.hil = hil_command()
         self.logdisk = out / "logdisk"
         self.bus = ["--interface", "udp_multicast", "--channel", info["group"],
@@ -108,6 +110,7 @@ class Chaos:
                     str(self.info["soc_start"]), "--duration-s", str(EMULATOR_DURATION_S),
                     "--log", str(self.out / f"emulator.{n}.log")]
         t_start = time.time_ns()
+        launch_offset = time.time_ns() - time.monotonic_ns()  # ~ the epoch offset the process takes
         self.lane.start(name, args)
         ready = {"recorder": lambda: tcp_listening(zport),
                  "gateway": lambda: "gateway running" in self.lane.output(name),
@@ -115,7 +118,7 @@ class Chaos:
         self.lane.wait_until(f"{name} running", ready, STARTUP_TIMEOUT_S)
         self.current[role] = name
         self.incarnations[name] = {"role": role, "n": n, "started_ns": t_start, "ready_ns": time.time_ns(),
-                                   "expected_rc": 0}
+                                   "expected_rc": 0, "launch_offset_ns": launch_offset}
         return name
 
     def stop(self, role: str, sig: int, expected_rc: int) -> int:
@@ -204,9 +207,22 @@ class Chaos:
         self.rng.shuffle(plan)
         return plan
 
+    def sample_clocks(self, stop: threading.Event) -> None:
+        """(CLOCK_MONOTONIC, CLOCK_REALTIME) pairs every 0.2 s: the processes stamp their logs and
+        records with monotonic time + an epoch offset taken once at their start, the listener's
+        kernel and this scheduler use real time, and on this machine the two drift apart (~5 ms/s
+        measured, and a 5 s step once): the judge maps everything onto monotonic time."""
+        while True:
+            self.clock.append((time.monotonic_ns(), time.time_ns()))
+            if stop.wait(0.2):
+                return
+
     def run(self, duration_s: float) -> int:
         lane, rng = self.lane, self.rng
         status = 1
+        stop_sampling = threading.Event()
+        sampler = threading.Thread(target=self.sample_clocks, args=(stop_sampling,), name="clock-sampler")
+        sampler.start()
         try:
             self.mount_log_disk()
             lane.start("listener", [str(Path(sys.executable).parent / "can_logger"), "-i", "udp_multicast", "-c",
@@ -246,9 +262,12 @@ class Chaos:
             lane.event(f"FAIL {type(exc).__name__}: {exc}")
             self.info["failure"] = str(exc)
         finally:
+            stop_sampling.set()
+            sampler.join()
             lane.cleanup()
             self.save_log_disk()
-            self.info.update(events=lane.events, faults=self.faults, incarnations=self.incarnations)
+            self.info.update(events=lane.events, faults=self.faults, incarnations=self.incarnations,
+                             clock=self.clock)
             (self.out / "chaos.json").write_text(json.dumps(self.info, indent=1) + "\n")
         return status
 

@@ -8,11 +8,13 @@ import math
 
 import chaos_checks as cc
 import numpy as np
+from chaos_time import ClockMap, unrecorded
 
 S = cc.S
 MS = 1_000_000
 T0 = 1_800_000_000 * S
 ENCODE = cc.CODEC.encode
+TOL = 150 * MS  # the gateway's: 1.5 ticks
 CD, FAULT = cc.MODE_CD, cc.MODE_FAULT
 
 
@@ -23,7 +25,8 @@ def bus(modes: list[int], bits: list[int] | None = None, apu_w: list[float] | No
     apu = np.asarray(apu_w if apu_w is not None else [0.0] * n, dtype=np.float64)
     return cc.Bus(status_ns=times, mode=np.asarray(modes), fault_bits=np.asarray(bits or [0] * n),
                   log_fault=np.zeros(n, dtype=np.int64), tick_ns=times,
-                  apu_ns=T0 + np.arange(len(apu), dtype=np.int64) * 100 * MS, apu_w=apu, demand_problems=[], demands=n)
+                  apu_ns=T0 + np.arange(len(apu), dtype=np.int64) * 100 * MS, apu_w=apu, demand_problems=[], demands=n,
+                  pack_ns=times.copy())
 
 
 def demand(w: float, enable: int) -> bytes:
@@ -80,6 +83,14 @@ def test_faults_outside_the_control_path_must_not_disturb_the_ticks() -> None:
     assert not cc.fault_rows(fault, gap, T0, until_ns=T0 + 8 * S)[0].ok
     degraded = bus([CD] * 20 + [cc.MODE_STARTUP] + [CD] * 59)
     assert not cc.fault_rows(fault, degraded, T0, until_ns=T0 + 8 * S)[0].ok
+    # a Fault right after the gateway lost the CPU for 0.3 s is the defined reaction to the
+    # stall (load), not to the disk; without the stall the same Fault is a violation
+    lapse = bus([CD] * 20 + [FAULT] * 10 + [CD] * 50)
+    assert not cc.fault_rows(fault, lapse, T0, until_ns=T0 + 8 * S)[0].ok
+    stalled = bus([CD] * 20 + [FAULT] * 10 + [CD] * 50)
+    stalled.tick_ns = np.delete(stalled.tick_ns, [18, 19])  # no tick 1.8-1.9 s: 0.3 s gap before 2.0
+    row = cc.fault_rows(fault, stalled, T0, until_ns=T0 + 8 * S)[0]
+    assert row.ok and "0.30 s stall (load)" in row.measured
 
 
 def test_demand_frames_outside_limits_or_on_in_fault_are_violations() -> None:
@@ -102,17 +113,34 @@ def test_unrecorded_finds_holes_in_the_step_sequence_and_stretches_without_rows(
     bus_ns = T0 + np.arange(50, dtype=np.int64) * 100 * MS + 30 * MS  # the listener: 30 ms late
     steps = np.arange(50, dtype=np.float64)
     rec_ns = T0 + np.arange(50, dtype=np.int64) * 100 * MS
-    checked, missing = cc.unrecorded(bus_ns, rec_ns, steps, [], T0, T0 + 10 * S)
+    checked, missing = unrecorded(bus_ns, rec_ns, steps, [], T0, T0 + 10 * S, TOL)
     assert (checked, len(missing)) == (50, 0)
     keep = np.ones(50, dtype=bool)
     keep[20] = False  # one tick lost: a hole 19 -> 21
-    checked, missing = cc.unrecorded(bus_ns, rec_ns[keep], steps[keep], [], T0, T0 + 10 * S)
+    checked, missing = unrecorded(bus_ns, rec_ns[keep], steps[keep], [], T0, T0 + 10 * S, TOL)
     assert checked == 50 and list(missing) == [T0 + 2 * S]
     keep[30:45] = False  # the recording stops for 1.5 s (and resumes with a restarted gateway)
     restarted = np.where(np.arange(50) >= 45, steps - 45, steps)
-    _, missing = cc.unrecorded(bus_ns, rec_ns[keep], restarted[keep], [], T0, T0 + 10 * S)
+    _, missing = unrecorded(bus_ns, rec_ns[keep], restarted[keep], [], T0, T0 + 10 * S, TOL)
     assert len(missing) >= 14  # the stretch is seen on the bus even where no step hole shows it
     # inside a fault window nothing is required
     window = [(T0 + 1900 * MS, T0 + 4600 * MS)]
-    checked, missing = cc.unrecorded(bus_ns, rec_ns[keep], restarted[keep], window, T0, T0 + 10 * S)
+    checked, missing = unrecorded(bus_ns, rec_ns[keep], restarted[keep], window, T0, T0 + 10 * S, TOL)
     assert checked == 50 - 27 and len(missing) == 0
+
+
+def test_clock_map_follows_drift_and_a_step_of_real_time_and_finds_a_process_offset() -> None:
+    from chaos_time import process_offset
+
+    # real time runs 5 ms/s fast and steps +5 s at mono 50 s (as measured on this machine)
+    mono = np.arange(0, 100 * S, 200 * MS, dtype=np.int64)
+    real = T0 + mono + mono // 200 + np.where(mono >= 50 * S, 5 * S, 0)
+    clock = ClockMap(list(zip(mono.tolist(), real.tolist(), strict=True)))
+    assert abs(clock.scalar(int(T0 + 10 * S + 50 * MS)) - 10 * S) < 1 * MS
+    assert abs(clock.scalar(int(T0 + 70 * S + 350 * MS + 5 * S)) - 70 * S) < 1 * MS
+    # a process started at mono 0 stamps mono + (real - mono at its start) = mono + T0
+    own = [(T0 + k * 100 * MS, bytes([k % 16, k // 16 % 256])) for k in range(900)]
+    bus = {data: clock.to_mono(np.asarray([real_t]))
+           for (t, data), real_t in zip(own, (T0 + k * 100 * MS + k * 100 * MS // 200 +
+                                             (5 * S if k >= 500 else 0) for k in range(900)), strict=True)}
+    assert abs(process_offset(own, bus, T0 + 30 * MS) - T0) < 1 * MS
