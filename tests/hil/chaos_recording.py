@@ -84,7 +84,9 @@ def recording_rows(out: Path, info: dict[str, Any], bus: Bus, t_run: int) -> lis
     windows_plant: list[tuple[int, int]] = []
     for f in info["faults"]:
         if f["kind"] in ("kill", "term") and f["target"] == "recorder":
-            lose = int((info["flush_s"] + PERIOD_S) * S) if f["kind"] == "kill" else 0
+            # a kill -9 loses what came after the last flush: the flush interval, plus the tick in
+            # flight, plus the allowance for a flush timer that runs late under load
+            lose = int((info["flush_s"] + PERIOD_S + LOAD_ALLOWANCE_S) * S) if f["kind"] == "kill" else 0
             w = (int(f["t0_ns"]) - lose, int(f["ready_ns"]) + int(RECONNECT_BOUND_S * S))
             windows.append(w)
             windows_plant.append(w)
