@@ -58,7 +58,7 @@ TICK_GAP_BOUND_S = PERIOD_S + LOAD_ALLOWANCE_S
 # a restarted recorder is found again by the zenoh peers' connect retry: zenoh's defaults
 # (DEFAULT_CONFIG.json5: connect/retry period_init_ms 1000, doubling, period_max_ms 4000)
 RECONNECT_BOUND_S = 4.0 + LOAD_ALLOWANCE_S
-SETTLE_S = max(RECOVERY_BOUND_S, APU_OFF_BOUND_S)  # quiet time after each fault (recorder: RECONNECT)
+SETTLE_S = max(RECOVERY_BOUND_S, APU_OFF_BOUND_S)  # quiet time after each fault before the next
 # a recorded row vs the expected frame, both on the monotonic timeline (chaos_time.py): half a
 # period is unambiguous (ticks are 100 ms apart)
 MATCH_TOLERANCE_NS = int(PERIOD_S * S / 2)
