@@ -92,6 +92,7 @@ def bench_zenoh(ticks: int, tmp: Path, pace_s: float, congestion: str = "drop") 
     from runtime.telemetry import ZenohPublisher, ZenohSettings
 
     port = _free_port()
+    tmp.mkdir(parents=True, exist_ok=True)  # the recorder checks its output folder first (issue 12)
     recorder = Recorder("bench", tmp / "zenoh.rrd", ZenohSettings.loopback(listen_port=port))
     stop = threading.Event()
     thread = threading.Thread(target=recorder.run, args=(stop,), daemon=True)
