@@ -51,9 +51,9 @@ from rt_lane import (
     REPO,
     STARTUP_TIMEOUT_S,
     Lane,
+    enter_namespace,
     free_tcp_port,
     hil_command,
-    setup_namespace,
     tcp_listening,
 )
 
@@ -292,13 +292,9 @@ class Chaos:
 
 
 def run_inside(out: Path, duration_s: float) -> int:
-    info: dict[str, Any] = json.loads((out / "chaos.json").read_text())
-    why = setup_namespace()
-    if why is not None:
-        info["netns_error"] = why
-        (out / "chaos.json").write_text(json.dumps(info, indent=1) + "\n")
-        return INSIDE_EXIT_NO_NETNS
-    info["zenoh_port"] = free_tcp_port()
+    info = enter_namespace(out / "chaos.json")
+    if isinstance(info, int):
+        return info
     return Chaos(out, info, random.Random(info["seed"])).run(duration_s)
 
 

@@ -177,6 +177,19 @@ def setup_namespace() -> str | None:
     return None
 
 
+def enter_namespace(info_path: Path) -> dict[str, Any] | int:
+    """Inside the namespace the outer call made: the run's info (``info_path``) with a zenoh
+    port free in it, or INSIDE_EXIT_NO_NETNS with the reason written back to ``info_path``."""
+    info: dict[str, Any] = json.loads(info_path.read_text())
+    why = setup_namespace()
+    if why is not None:
+        info["netns_error"] = why
+        info_path.write_text(json.dumps(info, indent=1) + "\n")
+        return INSIDE_EXIT_NO_NETNS
+    info["zenoh_port"] = free_tcp_port()
+    return info
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", type=Path)
@@ -189,14 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     out: Path = args.out.resolve()
     if args.inside:  # the orchestrator, inside the namespace made by the outer call
-        inside: dict[str, Any] = json.loads((out / "lane.json").read_text())
-        why = setup_namespace()
-        if why is not None:
-            inside["netns_error"] = why
-            (out / "lane.json").write_text(json.dumps(inside, indent=1) + "\n")
-            return INSIDE_EXIT_NO_NETNS
-        inside["zenoh_port"] = free_tcp_port()
-        return run_processes(out, inside)
+        inside = enter_namespace(out / "lane.json")
+        return inside if isinstance(inside, int) else run_processes(out, inside)
 
     if out.exists():
         shutil.rmtree(out)
